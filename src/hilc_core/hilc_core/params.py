@@ -6,11 +6,15 @@ These are the parameters of the ``/**`` section of a hilc parameter file; see
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, TypeVar
 
 import numpy as np
 
-from .config import ConfigError, param
+from .config import ConfigError, flatten, from_params, param
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -172,3 +176,32 @@ class CommonParams:
     def n_samples(self) -> int:
         """Samples per trial, ``round(duration / sample_time)``."""
         return round(self.trajectory.duration / self.sample_time)
+
+
+_COMMON_KEYS = frozenset(f.name for f in fields(CommonParams))
+
+
+def split_node_params(
+    params: Mapping[str, Any], own: type[T], where: str
+) -> tuple[CommonParams, T]:
+    """Validate a node's merged parameters: the ``/**`` part and the node's own part.
+
+    Parameters
+    ----------
+    params
+        Nested or dotted mapping, as :func:`hilc_core.config.load_node_params` or a
+        node's declared ROS parameters give it.
+    own
+        The node's configuration dataclass.
+    where
+        Prefix of the node's parameters in error messages (its name).
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter, what was expected and what was given.
+    """
+    flat = flatten(params)
+    common = {k: v for k, v in flat.items() if k.split(".", 1)[0] in _COMMON_KEYS}
+    rest = {k: v for k, v in flat.items() if k.split(".", 1)[0] not in _COMMON_KEYS}
+    return from_params(CommonParams, common), from_params(own, rest, where=where)

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hilc_core.config import ConfigError, flatten, from_params
+from hilc_core.config import ConfigError
 from hilc_core.ilc import (
     Diagnostics,
     Feedforward,
@@ -42,7 +42,7 @@ from hilc_core.ilc import (
     parse_setting,
     update,
 )
-from hilc_core.params import CommonParams
+from hilc_core.params import CommonParams, split_node_params
 from hilc_core.runner import TrialRecord, metrics
 
 from .bag import BagError, RecordedTrial, read_trial
@@ -68,8 +68,6 @@ TRIAL_RECORDED_TOPIC = "/hilc/trial_recorded"
 #: trial ran with other arrays (a stale controller, another learner's state).
 FEEDFORWARD_TOLERANCE = 1e-12
 
-_COMMON_KEYS = frozenset(("joint_names", "sample_time", "trajectory", "model", "feedback"))
-
 
 def split_params(
     params: dict[str, Any], where: str = NODE_NAME
@@ -88,10 +86,7 @@ def split_params(
     ConfigError
         Naming the parameter, what was expected and what was given.
     """
-    flat = flatten(params)
-    common = {k: v for k, v in flat.items() if k.split(".", 1)[0] in _COMMON_KEYS}
-    own = {k: v for k, v in flat.items() if k.split(".", 1)[0] not in _COMMON_KEYS}
-    return from_params(CommonParams, common), from_params(LearnerParams, own, where=where)
+    return split_node_params(params, LearnerParams, where)
 
 
 @dataclass(frozen=True)

@@ -38,8 +38,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hilc_core.config import ConfigError, flatten, from_params, load_node_params, param, per_joint
-from hilc_core.params import CommonParams, ModelParams
+from hilc_core.config import ConfigError, load_node_params, param, per_joint
+from hilc_core.params import CommonParams, ModelParams, split_node_params
 
 #: The node name, and the name of its section in a parameter file.
 NODE_NAME = "joint_sim"
@@ -238,9 +238,6 @@ def _broadcast(config: Any, n_joints: int, prefix: str) -> Any:
     return dataclasses.replace(config, **changes)
 
 
-_COMMON_KEYS = frozenset(f.name for f in dataclasses.fields(CommonParams))
-
-
 def configs_from_params(params: Mapping[str, Any]) -> tuple[CommonParams, SimParams]:
     """Validate the merged parameters of the ``joint_sim`` node.
 
@@ -263,11 +260,7 @@ def configs_from_params(params: Mapping[str, Any]) -> tuple[CommonParams, SimPar
     ConfigError
         Naming the parameter, what was expected and what was given.
     """
-    flat = flatten(params)
-    common_part = {k: v for k, v in flat.items() if k.split(".", 1)[0] in _COMMON_KEYS}
-    sim_part = {k: v for k, v in flat.items() if k.split(".", 1)[0] not in _COMMON_KEYS}
-    common = from_params(CommonParams, common_part)
-    sim = from_params(SimParams, sim_part, where=NODE_NAME)
+    common, sim = split_node_params(params, SimParams, NODE_NAME)
     return common, sim.for_joints(common.n_joints)
 
 

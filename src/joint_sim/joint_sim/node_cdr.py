@@ -9,7 +9,8 @@ and parse the messages' serialized form directly:
 * :class:`JointStateTemplate` (and :class:`ClockTemplate`): a message serialized once by
   rclpy with sentinel values, whose stamp and arrays are then patched in place;
 * :func:`parse_float64_multiarray` / :func:`serialize_float64_multiarray`;
-* :func:`parse_joint_state` (stamp and positions only).
+* :func:`parse_joint_state` (stamp and positions) and :func:`parse_joint_state_named`
+  (with the joint names).
 
 Every helper is checked against rclpy's own (de)serialization when it is built (the
 ``self_check`` functions); on any mismatch, or a serialization other than plain CDR, the
@@ -210,6 +211,22 @@ def parse_joint_state(data: bytes) -> tuple[int, list[float]]:
     ValueError
         If the bytes are not a plain-CDR JointState.
     """
+    ns, _names, pos = _walk_joint_state(data, names=False)
+    return ns, pos
+
+
+def parse_joint_state_named(data: bytes) -> tuple[int, list[str], list[float]]:
+    """(stamp [ns], joint names, positions) of a serialized sensor_msgs/JointState.
+
+    Raises
+    ------
+    ValueError
+        If the bytes are not a plain-CDR JointState.
+    """
+    return _walk_joint_state(data, names=True)
+
+
+def _walk_joint_state(data: bytes, names: bool) -> tuple[int, list[str], list[float]]:
     try:
         e = _endian(data)
         sec, nsec = struct.unpack_from(e + "iI", data, 4)
@@ -218,10 +235,14 @@ def parse_joint_state(data: bytes) -> tuple[int, list[float]]:
         o = _align(o + 4 + length, 4)
         (n_names,) = struct.unpack_from(e + "I", data, o)
         o += 4
+        found: list[str] = []
         for _ in range(n_names):
             o = _align(o, 4)
             (length,) = struct.unpack_from(e + "I", data, o)
-            o += 4 + length
+            o += 4
+            if names:
+                found.append(data[o : o + max(length - 1, 0)].decode())
+            o += length
         o = _align(o, 4)
         (count,) = struct.unpack_from(e + "I", data, o)
         o += 4
@@ -229,8 +250,8 @@ def parse_joint_state(data: bytes) -> tuple[int, list[float]]:
         if count:
             o = _align(o, 8)
             pos = list(struct.unpack_from(f"{e}{count}d", data, o))
-        return sec * 1_000_000_000 + nsec, pos
-    except (struct.error, IndexError) as exc:
+        return sec * 1_000_000_000 + nsec, found, pos
+    except (struct.error, IndexError, UnicodeDecodeError) as exc:
         raise ValueError(f"not a serialized JointState ({exc})") from None
 
 
@@ -251,7 +272,10 @@ def self_check() -> None:
     js = JointState(name=["a", "bcde"], position=[1.5, -2.25])
     js.header.stamp.sec, js.header.stamp.nanosec = 4, 5
     js.header.frame_id = "xyz"
-    if parse_joint_state(serialize_message(js)) != (4_000_000_005, [1.5, -2.25]):
+    data = serialize_message(js)
+    if parse_joint_state(data) != (4_000_000_005, [1.5, -2.25]) or parse_joint_state_named(
+        data
+    ) != (4_000_000_005, ["a", "bcde"], [1.5, -2.25]):
         raise ValueError("JointState parser disagrees with rclpy")
 
 
@@ -260,6 +284,7 @@ __all__ = [
     "JointStateTemplate",
     "parse_float64_multiarray",
     "parse_joint_state",
+    "parse_joint_state_named",
     "self_check",
     "serialize_float64_multiarray",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -76,3 +77,35 @@ def test_float64_multiarray_parser_and_serializer(labels: list[str], values: lis
 def test_malformed_bytes_are_a_value_error(data: bytes) -> None:
     with pytest.raises(ValueError, match=r"Float64MultiArray|CDR"):
         node_cdr.parse_float64_multiarray(data)
+
+
+@pytest.mark.parametrize(
+    ("frame_id", "names", "positions"),
+    [
+        ("", [], []),
+        ("", ["joint1"], [0.5]),
+        ("w", ["a", "bc", "def", "ghij"], [1.0, -2.0, 3.5, 1e-300]),
+        ("world_frame", [], [math.pi, -math.e]),
+        ("xyz", ["motor/joint1", "motor/joint2"], [0.0, -0.0]),
+    ],
+)
+def test_joint_state_parser_reads_what_rclpy_writes(
+    frame_id: str, names: list[str], positions: list[float]
+) -> None:
+    msg = JointState(name=names, position=positions)
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 4299, 999_999_999
+    data = serialize_message(msg)
+    ns = 4299 * 1_000_000_000 + 999_999_999
+    assert node_cdr.parse_joint_state_named(data) == (ns, names, positions)
+    assert node_cdr.parse_joint_state(data) == (ns, positions)
+
+
+def test_joint_state_parser_refuses_truncated_bytes() -> None:
+    msg = JointState(name=["joint1"], position=[0.5])
+    data = serialize_message(msg)
+    end = data.index(struct.pack("<d", 0.5)) + 8  # rclpy's buffer may run past the CDR end
+    for cut in (3, 11, 20, end - 20, end - 1):
+        with pytest.raises(ValueError, match=r"JointState|CDR"):
+            node_cdr.parse_joint_state_named(data[:cut])
+    assert node_cdr.parse_joint_state_named(data[:end]) == (0, ["joint1"], [0.5])

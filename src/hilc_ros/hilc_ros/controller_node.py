@@ -17,10 +17,14 @@ lockstep
     same stamp, labeled ``sample=<k>``; the simulator waits for it before integrating.
 realtime
     As ros2_control: a 1 kHz wall-clock loop in its own thread (the executor spins in
-    another) reads the latest sample, publishes a preallocated command labeled
+    another) reads the latest sample, publishes a command labeled
     ``sample=<k>`` with the sample it was computed from (so a recorded real-time trial
     aligns by sample), and records its tick periods, overruns and ticks without a new
     sample.
+
+The per-sample topics (encoder in, torque out) are taken and published in serialized
+form (:mod:`joint_sim.node_cdr`, checked against rclpy at start, ordinary messages
+otherwise): rclpy's conversion of a message costs more than the control law.
 
 A watchdog commands zero torque once (label ``joint``, never taken for an answer) when no
 encoder sample has arrived for ``watchdog_timeout``. Counters go to ``/diagnostics``.
@@ -47,9 +51,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from joint_sim import node_cdr
+
 from .messages import (
+    SAMPLE_LABEL,
     MessageError,
-    sample_of,
+    sample_of_ns,
     sample_period_ns,
     set_torque,
     torque_message,
@@ -175,11 +182,19 @@ class ControllerNode(Node):
         self._torque_pub = self.create_publisher(Float64MultiArray, TORQUE_TOPIC, per_sample)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, reliable)
         self.create_subscription(Float64MultiArray, NEXT_TRIAL_TOPIC, self._on_next_trial, latched)
-        on_encoder = self._on_encoder_realtime if self.realtime else self._on_encoder_lockstep
-        self.create_subscription(JointState, MOTOR_TOPIC, on_encoder, reliable)
+        self.serialized = _serialized_fast_path(self.log)
+        on_sample = self._on_sample_realtime if self.realtime else self._on_sample_lockstep
+        decode = node_cdr.parse_joint_state_named if self.serialized else decode_joint_state
+        self.create_subscription(
+            JointState,
+            MOTOR_TOPIC,
+            self._encoder_callback(decode, on_sample),
+            reliable,
+            raw=self.serialized,
+        )
         self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics)
 
-        # Real-time loop state (allocated up front: the loop itself allocates nothing).
+        # Real-time loop state, sized up front (the tick-period record never grows).
         self._latest: tuple[int, int, np.ndarray] | None = None
         self._latest_seq = 0
         self.ticks = 0
@@ -219,25 +234,43 @@ class ControllerNode(Node):
         self.log.info(f"trial {ff.trial_id} arrays received; active from the next sample 0")
         self.publish_diagnostics()
 
-    def _sample(self, msg: Any) -> int | None:
-        """The sample index of a valid encoder message, or None (logged and counted)."""
+    def _encoder_callback(self, decode: Any, on_sample: Any) -> Any:
+        """A motor encoder callback: ``decode`` the message, check it, ``on_sample(k, q)``.
+
+        ``decode`` is :func:`decode_joint_state` for messages, or
+        :func:`joint_sim.node_cdr.parse_joint_state_named` for serialized ones.
+        """
+
+        def callback(msg: Any) -> None:
+            try:
+                ns, names, position = decode(msg)
+            except ValueError as exc:
+                self._invalid("cdr", f"motor encoder: {exc}")
+                return
+            k = self._sample(ns, names, position)
+            if k is not None:
+                on_sample(k, position)
+
+        return callback
+
+    def _sample(self, ns: int, names: Sequence[str], position: Sequence[float]) -> int | None:
+        """The sample index of a valid encoder sample, or None (logged and counted)."""
         try:
-            k = sample_of(msg.header.stamp, self.period_ns)
+            k = sample_of_ns(ns, self.period_ns)
         except MessageError as exc:
             self._invalid("stamp", f"motor encoder: {exc}")
             return None
-        if len(msg.position) != self.n_joints:
+        if len(position) != self.n_joints:
             self._invalid(
                 "size",
                 f"motor encoder sample {k}: expected {self.n_joints} position(s), "
-                f"got {len(msg.position)}",
+                f"got {len(position)}",
             )
             return None
-        if msg.name and msg.name != self.joint_names:
+        if names and list(names) != self.joint_names:
             self._invalid(
                 "names",
-                f"motor encoder sample {k}: expected joints {self.joint_names}, "
-                f"got {list(msg.name)}",
+                f"motor encoder sample {k}: expected joints {self.joint_names}, got {list(names)}",
             )
             return None
         return k
@@ -311,16 +344,21 @@ class ControllerNode(Node):
         return u
 
     # ------------------------------------------------------------------ lockstep
-    def _on_encoder_lockstep(self, msg: Any) -> None:
+    def _on_sample_lockstep(self, k: int, position: Sequence[float]) -> None:
         """Answer sample k with the torque for the same stamp (no logging: hot path)."""
-        k = self._sample(msg)
-        if k is None:
-            return
         self._last_sample_time = time.monotonic()
         self._watchdog_armed = True
-        set_torque(self._command, self.compute(k, msg.position), k)
-        self._torque_pub.publish(self._command)
+        self._publish_torque(self.compute(k, position), k)
         self.answered += 1
+
+    def _publish_torque(self, torque: NDArray[np.float64], sample: int | None) -> None:
+        """Publish a command; ``sample`` labels the answered encoder sample."""
+        if self.serialized:
+            label = "joint" if sample is None else f"{SAMPLE_LABEL}{sample}"
+            self._torque_pub.publish(node_cdr.serialize_float64_multiarray(label, torque.tolist()))
+        else:
+            set_torque(self._command, torque, sample)
+            self._torque_pub.publish(self._command)
 
     def _watchdog(self) -> None:
         """Lockstep: zero torque once when the encoder has been silent for the timeout."""
@@ -331,8 +369,7 @@ class ControllerNode(Node):
             self._watchdog_armed = False
             self._trip_watchdog(silent)
             # Label "joint": a lockstep simulator must never take this for an answer.
-            set_torque(self._command, self._zero, None)
-            self._torque_pub.publish(self._command)
+            self._publish_torque(self._zero, None)
 
     def _trip_watchdog(self, silent: float) -> None:
         self.watchdog_zero += 1
@@ -342,15 +379,12 @@ class ControllerNode(Node):
         )
 
     # ------------------------------------------------------------------ realtime
-    def _on_encoder_realtime(self, msg: Any) -> None:
+    def _on_sample_realtime(self, k: int, position: Sequence[float]) -> None:
         """Store the latest valid sample; the loop reads it at its next tick."""
-        k = self._sample(msg)
-        if k is None:
-            return
         self._last_sample_time = time.monotonic()
         self._latest_seq += 1
         # One tuple assignment: the loop thread sees either the old or the new sample.
-        self._latest = (self._latest_seq, k, np.array(msg.position, dtype=float))
+        self._latest = (self._latest_seq, k, np.array(position, dtype=float))
 
     def run_realtime(self, executor_thread: threading.Thread, context: Any) -> None:
         """The 1 kHz loop (in the calling thread) until the duration or shutdown.
@@ -369,8 +403,7 @@ class ControllerNode(Node):
         period = self.common.sample_time
         duration = self.params.realtime_duration
         timeout = self.params.watchdog_timeout
-        command = self._command
-        publish = self._torque_pub.publish
+        publish = self._publish_torque
         periods = self._periods
         held = self._zero.copy()
         held_sample: int | None = None
@@ -416,12 +449,10 @@ class ControllerNode(Node):
                     held_sample = None
             # Label the command with the sample it was computed from, so that a recorded
             # real-time trial can be aligned by sample like a lockstep one.
-            set_torque(command, held, held_sample)
-            publish(command)
+            publish(held, held_sample)
             deadline += period
         # Leave the plant with zero torque, as a deactivated effort controller would.
-        set_torque(command, self._zero, None)
-        publish(command)
+        publish(self._zero, None)
         self.rt_finished = True
         self._stats = self.tick_statistics()
         self.log.info(
@@ -494,6 +525,22 @@ class ControllerNode(Node):
     def flush_diagnostics(self, timeout: float = 2.0) -> None:
         """Wait until the last /diagnostics message is acknowledged (before exiting)."""
         self._diag_pub.wait_for_all_acked(Duration(seconds=timeout))
+
+
+def decode_joint_state(msg: Any) -> tuple[int, Sequence[str], Sequence[float]]:
+    """(stamp [ns], joint names, positions [rad]) of a JointState message."""
+    stamp = msg.header.stamp
+    return stamp.sec * 1_000_000_000 + stamp.nanosec, msg.name, msg.position
+
+
+def _serialized_fast_path(log: Any) -> bool:
+    """Whether the serialized helpers agree with rclpy on this middleware (logged if not)."""
+    try:
+        node_cdr.self_check()
+    except ValueError as exc:
+        log.warning(f"serialized fast path off ({exc}); using messages")
+        return False
+    return True
 
 
 def make_node(_args: argparse.Namespace | None = None) -> ControllerNode:

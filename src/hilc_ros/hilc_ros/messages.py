@@ -39,11 +39,16 @@ def stamp_of(k: int, period_ns: int) -> Time:
 
 def sample_of(stamp: Time, period_ns: int) -> int:
     """The sample index of a stamp; raises MessageError if it is not on the sample grid."""
-    ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+    return sample_of_ns(stamp.sec * 1_000_000_000 + stamp.nanosec, period_ns)
+
+
+def sample_of_ns(ns: int, period_ns: int) -> int:
+    """The sample index of a stamp in nanoseconds; MessageError if off the sample grid."""
     k, rest = divmod(ns, period_ns)
     if rest:
+        sec, nsec = divmod(ns, 1_000_000_000)
         raise MessageError(
-            f"stamp {stamp.sec}.{stamp.nanosec:09d} s: expected a multiple of the sample "
+            f"stamp {sec}.{nsec:09d} s: expected a multiple of the sample "
             f"period {period_ns} ns, got a remainder of {rest} ns"
         )
     return int(k)

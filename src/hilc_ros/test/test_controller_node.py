@@ -4,10 +4,12 @@
 * Lockstep: every answered torque equals hilc_core's FeedbackController run offline on the
   same inputs, bit for bit, labeled ``sample=<k>``; arrays published mid-trial only become
   active at the next sample 0; no arrays, or a sample past their end: zero torque.
-* Bad input (wrong sizes, NaN, bad encoder messages) is rejected, counted and logged, and
+* Bad input (wrong sizes, NaN, off-grid stamps, other joint names, bytes that are no
+  JointState) is rejected, counted and logged, and
   the last valid arrays stay in use; the watchdog commands zero torque once, unlabeled.
 * A 5 s real-time run completes and reports its tick statistics (no timing assertions).
 * ``--help`` works; an invalid parameter exits with EXIT_CONFIG naming the parameter.
+* The serialized encoder decoder (used) and the message one (fallback) agree.
 """
 
 from __future__ import annotations
@@ -147,13 +149,16 @@ class Rig:
         self.next_pub.publish(msg)
         assert self.h.spin_until(lambda: self.counter("rejected_next_trial") == before + 1)
 
-    def publish_sample(self, k: int, q: Any, nanosec_offset: int = 0) -> None:
+    def publish_sample(
+        self, k: int, q: Any, nanosec_offset: int = 0, names: list[str] | None = None
+    ) -> None:
         from hilc_ros.messages import stamp_of
 
         stamp = stamp_of(k, self.period_ns)
         stamp.nanosec += nanosec_offset
         self._msg.header.stamp = stamp
         self._msg.position = [float(x) for x in q]
+        self._msg.name = list(self.common.joint_names) if names is None else names
         self.motor_pub.publish(self._msg)
 
     def answer(self, k: int, q: Any) -> np.ndarray:
@@ -276,13 +281,17 @@ def test_bad_input_is_rejected_and_the_last_valid_arrays_stay(rig: tuple[Rig, An
     r.answers.pop(3, None)
     r.publish_sample(3, [0.0, 0.0])
     r.publish_sample(4, [0.0], nanosec_offset=1)
-    assert r.h.spin_until(lambda: r.counter("invalid_encoder") == before + 2, 5.0)
+    r.publish_sample(5, [0.0], names=["not_" + r.common.joint_names[0]])
+    r.motor_pub.publish(b"\x00\x01\x00\x00\x07")  # serialized, but not a JointState
+    assert r.h.spin_until(lambda: r.counter("invalid_encoder") == before + 4, 5.0)
     r.h.spin_for(0.2)
     # No answer (the watchdog's unlabeled zero may come: the encoder went silent).
     assert sum(x.startswith("sample=") for x in r.labels) == answers_before
     log = proc.log()
     assert "expected 1 position(s), got 2" in log
     assert "expected a multiple of the sample period" in log
+    assert f"expected joints {list(r.common.joint_names)}" in log
+    assert "not a serialized JointState" in log
 
 
 def test_watchdog_commands_zero_once_unlabeled(rig: tuple[Rig, Any]) -> None:
@@ -387,3 +396,24 @@ def test_realtime_run_reports_tick_statistics(tmp_path: Path) -> None:
             feeder.join()
         h.close()
         proc.stop()
+
+
+@pytest.mark.parametrize(
+    ("names", "position", "frame_id"),
+    [(["joint1"], [0.25], ""), ([], [1.0, -2.0], "base"), (["a", "bc"], [], "x" * 9)],
+)
+def test_both_encoder_decoders_agree(
+    names: list[str], position: list[float], frame_id: str
+) -> None:
+    """The message path (fallback) and the serialized path see the same sample."""
+    from hilc_ros.controller_node import decode_joint_state
+    from joint_sim.node_cdr import parse_joint_state_named
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    msg = JointState(name=names, position=position)
+    msg.header.frame_id = frame_id
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 4, 299_000_000
+    ns, got_names, got_position = decode_joint_state(msg)
+    assert (ns, list(got_names), list(got_position)) == (4_299_000_000, names, position)
+    assert parse_joint_state_named(serialize_message(msg)) == (4_299_000_000, names, position)

@@ -1,14 +1,17 @@
 """Benchmark: the controller's 1 kHz real-time loop against a bare rclpy 1 kHz timer.
 
 The ``controller`` node runs in realtime mode (``mode: realtime``, ``realtime_duration``
-= the benchmark's duration, 60 s, or 10 s with ``--quick``) beside the ``joint_sim`` node
+= the benchmark's duration, 60 s, or 10 s with ``--quick``), once with each
+``realtime_trigger`` (``timer``: its own wall-clock ticks; ``sample``: a tick per arriving
+sample, phase-locked to the simulator's clock), beside the ``joint_sim`` node
 in realtime mode, which runs one trial of the paper's trajectory lengthened to cover the
 loop's duration but its first and last :data:`MARGIN_S` seconds (its 1 kHz wall-clock loop
 publishes the encoder samples, the controller's loop answers them). Reported:
 
-* the controller's tick periods (time between consecutive ticks of its loop): p50, p99,
-  p99.9, max, and the number of periods longer than 2 ms (a tick at least one full period
-  late);
+* the controller's tick periods (time between consecutive ticks of its loop, both within
+  the simulator's trial: before and after it, trigger ``sample`` ticks every two periods
+  for want of samples): p50, p99, p99.9, max, and the number of periods longer than 2 ms
+  (a tick at least one full period late);
 * lost samples: encoder samples the controller never acted on (``samples_skipped``: a
   newer one arrived before its next tick), its ticks without a new sample, and the
   simulator's counters (commands missing at a sample, late, loop overruns).
@@ -16,8 +19,9 @@ publishes the encoder samples, the controller's loop answers them). Reported:
 The node reports p50, p99 and max on ``/diagnostics``, not the whole distribution; so the
 controller runs in a child process that is the console script's ``main`` (the same
 :func:`hilc_ros.node_support.run_node` with the same node and spin function) and, after
-the node exits, saves the tick periods the node recorded (``_periods``) for this
-benchmark. Its ``/diagnostics`` figures are kept beside ours as a cross-check.
+the node exits, saves the tick times the node recorded (``tick_times()``, on the
+CLOCK_MONOTONIC of every process) for this benchmark. Its ``/diagnostics`` figures (over
+the whole loop) are kept beside ours as a cross-check.
 
 The baseline is a bare rclpy node with ``create_timer(0.001)`` spun by rclpy's default
 SingleThreadedExecutor, alone, for the same duration, right after (same run); its period
@@ -55,6 +59,8 @@ LATE_PERIOD_S = 0.002
 #: Longest wait for a process to come up or to finish beyond its duration [s].
 SLACK_S = 60.0
 PERIOD_S = 0.001
+#: The controller's ``realtime_trigger`` values measured, in this order.
+TRIGGERS = ("timer", "sample")
 
 
 def tick_statistics(periods: NDArray[np.float64]) -> dict[str, Any]:
@@ -72,8 +78,8 @@ def tick_statistics(periods: NDArray[np.float64]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------------- child roles
-def controller_role(periods_out: Path, ros_args: list[str]) -> int:
-    """The controller node's main, then its recorded tick periods to ``periods_out``."""
+def controller_role(ticks_out: Path, ros_args: list[str]) -> int:
+    """The controller node's main, then its recorded tick times to ``ticks_out``."""
     configure_ros_network()
     from hilc_ros.node_support import run_node
 
@@ -95,11 +101,7 @@ def controller_role(periods_out: Path, ros_args: list[str]) -> int:
         controller_node.spin,
     )
     if built:
-        ctl = built[0]
-        # periods[0] runs from the loop's start to the first tick, not a full period
-        # (the node's own statistics skip it too).
-        count = min(ctl.ticks, ctl._periods.size)
-        np.save(periods_out, ctl._periods[1:count])
+        np.save(ticks_out, built[0].tick_times())
     return int(code)
 
 
@@ -145,7 +147,7 @@ def _controller_values(driver: Driver) -> dict[str, str]:
 def run(
     quick: bool = False, say: Callable[[str], None] = print, workdir: Path | None = None
 ) -> dict[str, Any]:
-    """The real-time loop with the simulator, then the bare timer, for the same duration.
+    """The real-time loop with the simulator for each trigger, then the bare timer.
 
     Parameters
     ----------
@@ -159,86 +161,29 @@ def run(
     Returns
     -------
     dict
-        See the ``realtime`` section of ``bench/run_all.py``'s schema.
+        ``duration_s``, ``trial_s``, ``trial_samples``; ``triggers``: for ``timer`` and
+        ``sample`` (the controller's ``realtime_trigger``), ``controller`` (its tick
+        statistics, see :func:`tick_statistics`, with ``node_reported``,
+        ``samples_skipped``, ``ticks_without_sample``, ``answered``), ``joint_sim`` (its
+        counters), ``lost_samples`` (samples the controller never acted on),
+        ``missing_commands`` (samples the simulator integrated without a new command),
+        ``trial_within_loop``, ``timeline_s``; ``bare_timer`` (tick statistics).
     """
     duration = QUICK_DURATION_S if quick else DURATION_S
-    trial_s = duration - 2 * MARGIN_S
-    data = config_data()
-    data["/**"]["ros__parameters"]["trajectory"]["duration"] = trial_s
-    set_params(data, "joint_sim", mode="realtime")
-    set_params(data, "controller", mode="realtime", realtime_duration=duration)
-    sc = scenario(data)
-    n = sc.common.n_samples
     with work_dir(workdir, "realtime") as work:
-        logs = work / "logs"
-        params = write_params(data, work / "params.yaml")
-        env = ros_env(logs)
-        sim = node("joint_sim", params, logs, env)
-        ctl_periods = work / "controller_periods.npy"
-        ctl = script(
-            "controller",
-            Path(__file__),
-            [
-                *("--role", "controller", "--periods-out", str(ctl_periods)),
-                *("--ros-args", "--params-file", str(params)),
-            ],
-            logs,
-            env,
-        )
-        children: list[NodeProcess] = [sim, ctl]
-        driver: Driver | None = None
-        timeline: dict[str, float] = {}
-        try:
-            sim.start()
-            driver = Driver(f"bench_realtime_{os.getpid()}", [sim])
-            driver.wait_for_services()
-            driver.publish_arrays(sc.feedforward)
-            ctl.start()
-            t0 = time.perf_counter()
-            driver.processes.append(ctl)
-            driver.wait_controller_holds(sc.feedforward.trial_id)
-            timeline["controller_ready_s"] = time.perf_counter() - t0
-            driver.call("reset")
-            timeline["trial_start_s"] = time.perf_counter() - t0
-            driver.call("start")
-            say(f"    real-time trial of {trial_s:g} s running beside the {duration:g} s loop")
-            driver.spin_until(lambda: bool(driver.done), "waiting for the trial", trial_s + SLACK_S)
-            timeline["trial_done_s"] = driver.done[-1][0] - t0
-            # The trial must have ended while the loop ran, or the counters mean little.
-            covered = _controller_values(driver).get("finished") != "true"
-            driver.spin_until(
-                lambda: driver.status.get("joint_sim", {}).get("samples") == str(n),
-                "waiting for joint_sim's diagnostics",
-                SLACK_S,
-            )
-            sim_values = dict(driver.status["joint_sim"])
-            driver.processes.remove(ctl)
-            driver.spin_until(
-                lambda: ctl.poll() is not None,
-                "waiting for the controller's loop",
-                duration + SLACK_S,
-            )
-            driver.spin_until(
-                lambda: _controller_values(driver).get("finished") == "true",
-                "waiting for the controller's final diagnostics",
-                SLACK_S,
-            )
-            ctl_values = dict(_controller_values(driver))
-        finally:
-            if driver is not None:
-                driver.close()
-            stopped = stop_processes(children)
-        if stopped["controller"][0] != 0:
-            raise RuntimeError(ctl.describe_exit(stopped["controller"][0]))
-        controller = tick_statistics(np.load(ctl_periods))
+        triggers = {}
+        for trigger in TRIGGERS:
+            say(f"    controller trigger {trigger}:")
+            triggers[trigger] = _loop_run(trigger, duration, work / trigger, say)
         say(f"    bare rclpy timer for {duration:g} s")
+        logs = work / "logs"
         timer_periods = work / "timer_periods.npy"
         timer = script(
             "timer",
             Path(__file__),
             ["--role", "timer", "--duration", str(duration), "--periods-out", str(timer_periods)],
             logs,
-            env,
+            ros_env(logs),
         )
         try:
             timer.start()
@@ -248,9 +193,97 @@ def run(
         if code != 0:
             raise RuntimeError(timer.describe_exit(-1 if code is None else code))
         bare = tick_statistics(np.load(timer_periods))
-    node_keys = ("tick_period_p50_ms", "tick_period_p99_ms", "tick_period_max_ms", "overruns")
+    first = triggers[TRIGGERS[0]]
     return {
         "duration_s": duration,
+        "trial_s": first["trial_s"],
+        "trial_samples": first["trial_samples"],
+        "triggers": triggers,
+        "bare_timer": {"executor": "SingleThreadedExecutor", **bare},
+    }
+
+
+def _loop_run(
+    trigger: str, duration: float, work: Path, say: Callable[[str], None]
+) -> dict[str, Any]:
+    """One real-time trial beside the controller's loop with this trigger."""
+    trial_s = duration - 2 * MARGIN_S
+    data = config_data()
+    data["/**"]["ros__parameters"]["trajectory"]["duration"] = trial_s
+    set_params(data, "joint_sim", mode="realtime")
+    set_params(
+        data, "controller", mode="realtime", realtime_duration=duration, realtime_trigger=trigger
+    )
+    sc = scenario(data)
+    n = sc.common.n_samples
+    logs = work / "logs"
+    params = write_params(data, work / "params.yaml")
+    env = ros_env(logs)
+    sim = node("joint_sim", params, logs, env)
+    ctl_ticks = work / "controller_ticks.npy"
+    ctl = script(
+        "controller",
+        Path(__file__),
+        [
+            *("--role", "controller", "--ticks-out", str(ctl_ticks)),
+            *("--ros-args", "--params-file", str(params)),
+        ],
+        logs,
+        env,
+    )
+    children: list[NodeProcess] = [sim, ctl]
+    driver: Driver | None = None
+    timeline: dict[str, float] = {}
+    try:
+        sim.start()
+        driver = Driver(f"bench_realtime_{os.getpid()}", [sim])
+        driver.wait_for_services()
+        driver.publish_arrays(sc.feedforward)
+        ctl.start()
+        t0 = time.perf_counter()
+        driver.processes.append(ctl)
+        driver.wait_controller_holds(sc.feedforward.trial_id)
+        timeline["controller_ready_s"] = time.perf_counter() - t0
+        driver.call("reset")
+        timeline["trial_start_s"] = time.perf_counter() - t0
+        driver.call("start")
+        started_at = time.perf_counter()
+        say(f"    real-time trial of {trial_s:g} s running beside the {duration:g} s loop")
+        driver.spin_until(lambda: bool(driver.done), "waiting for the trial", trial_s + SLACK_S)
+        done_at = driver.done[-1][0]
+        timeline["trial_done_s"] = done_at - t0
+        # The trial must have ended while the loop ran, or the counters mean little.
+        covered = _controller_values(driver).get("finished") != "true"
+        driver.spin_until(
+            lambda: driver.status.get("joint_sim", {}).get("samples") == str(n),
+            "waiting for joint_sim's diagnostics",
+            SLACK_S,
+        )
+        sim_values = dict(driver.status["joint_sim"])
+        driver.processes.remove(ctl)
+        driver.spin_until(
+            lambda: ctl.poll() is not None,
+            "waiting for the controller's loop",
+            duration + SLACK_S,
+        )
+        driver.spin_until(
+            lambda: _controller_values(driver).get("finished") == "true",
+            "waiting for the controller's final diagnostics",
+            SLACK_S,
+        )
+        ctl_values = dict(_controller_values(driver))
+    finally:
+        if driver is not None:
+            driver.close()
+        stopped = stop_processes(children)
+    if stopped["controller"][0] != 0:
+        raise RuntimeError(ctl.describe_exit(stopped["controller"][0]))
+    ticks = np.load(ctl_ticks)
+    # perf_counter is CLOCK_MONOTONIC in every process: the driver's times bound the trial.
+    during = ticks[(ticks >= started_at) & (ticks <= done_at)]
+    controller = tick_statistics(np.diff(during))
+    node_keys = ("tick_period_p50_ms", "tick_period_p99_ms", "tick_period_max_ms", "overruns")
+    return {
         "trial_s": trial_s,
         "trial_samples": n,
         "trial_within_loop": covered,
@@ -269,7 +302,6 @@ def run(
         | {"max_lateness_ms": 1e3 * float(sim_values.get("max_lateness_s", "nan"))},
         "lost_samples": int(ctl_values.get("samples_skipped", -1)),
         "missing_commands": int(sim_values.get("missing_commands", -1)),
-        "bare_timer": {"executor": "SingleThreadedExecutor", **bare},
     }
 
 
@@ -281,12 +313,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("bench/realtime.json"))
     parser.add_argument("--role", choices=("bench", "controller", "timer"), default="bench")
-    parser.add_argument("--periods-out", type=Path)
+    parser.add_argument("--periods-out", type=Path, help="timer role: its periods")
+    parser.add_argument("--ticks-out", type=Path, help="controller role: its tick times")
     parser.add_argument("--duration", type=float, default=DURATION_S)
     parser.add_argument("--keep-dir", type=Path, default=None, help="keep logs under this")
     args = parser.parse_args(own)
     if args.role == "controller":
-        return controller_role(args.periods_out, args_in[len(own) :])
+        return controller_role(args.ticks_out, args_in[len(own) :])
     if args.role == "timer":
         return timer_role(args.duration, args.periods_out)
     if not os.environ.get("ROS_DOMAIN_ID"):
@@ -295,14 +328,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     results = run(args.quick, workdir=args.keep_dir)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
-    c, b = results["controller"], results["bare_timer"]
-    for name, s in (("controller loop", c), ("bare rclpy timer", b)):
+    rows = [(f"controller, trigger {t}", r["controller"]) for t, r in results["triggers"].items()]
+    for name, st in [*rows, ("bare rclpy timer", results["bare_timer"])]:
         print(
-            f"{name:18s} p50 {s['period_p50_ms']:.3f} p99 {s['period_p99_ms']:.3f} p99.9 "
-            f"{s['period_p99_9_ms']:.3f} max {s['period_max_ms']:.2f} ms, "
-            f"{s['periods_over_2ms']} periods > 2 ms"
+            f"{name:26s} p50 {st['period_p50_ms']:.3f} p99 {st['period_p99_ms']:.3f} p99.9 "
+            f"{st['period_p99_9_ms']:.3f} max {st['period_max_ms']:.2f} ms, "
+            f"{st['periods_over_2ms']} periods > 2 ms"
         )
-    print(f"lost samples {results['lost_samples']}, missing commands {results['missing_commands']}")
+    for t, r in results["triggers"].items():
+        print(
+            f"trigger {t}: lost samples {r['lost_samples']}, "
+            f"missing commands {r['missing_commands']} of {r['trial_samples']}"
+        )
     return 0
 
 

@@ -20,8 +20,9 @@ Sections (``--only`` selects some):
    6 joints, against ``solve_ivp`` on the same equations at matched accuracy.
 3. ``ros_lockstep``: ``bench_ros.run()``, lockstep trials through the joint_sim and
    controller nodes against the raw rclpy round-trip rate.
-4. ``realtime``: ``bench_realtime.run()``, the controller's 1 kHz loop beside the
-   real-time simulator against a bare rclpy timer.
+4. ``realtime``: ``bench_realtime.run()``, the controller's 1 kHz loop (each
+   ``realtime_trigger``: timer, sample) beside the real-time simulator against a bare
+   rclpy timer; keys in ``bench_realtime.run``'s docstring.
 5. ``main_job``:
     ``shortened`` (true with --quick), ``iterations``, ``configured_iterations``;
     ``experiment``: ``argv``, ``ok``, ``error`` (null, or why it failed; ``wall_s`` is then
@@ -320,21 +321,23 @@ def table(results: dict[str, Any]) -> str:
             rows.append(("  joint_sim node alone [x real time]", alone["rtf"], None, None, ""))
     if "realtime" in s:
         rt = s["realtime"]
-        c, b = rt["controller"], rt["bare_timer"]
-        for key, label in (
-            ("period_p50_ms", "p50"),
-            ("period_p99_ms", "p99"),
-            ("period_p99_9_ms", "p99.9"),
-            ("period_max_ms", "max"),
-        ):
-            rows.append((f"real-time tick period {label} [ms]", c[key], b[key], None, ""))
-        rows.append(
-            ("real-time periods > 2 ms", c["periods_over_2ms"], b["periods_over_2ms"], None, "")
-        )
-        rows.append(("real-time lost samples (controller)", rt["lost_samples"], None, None, ""))
-        rows.append(
-            ("real-time missing commands (joint_sim)", rt["missing_commands"], None, None, "")
-        )
+        b = rt["bare_timer"]
+        for trigger, run in rt["triggers"].items():
+            c = run["controller"]
+            for key, label in (
+                ("period_p50_ms", "p50"),
+                ("period_p99_ms", "p99"),
+                ("period_p99_9_ms", "p99.9"),
+                ("period_max_ms", "max"),
+            ):
+                name = f"real-time ({trigger}) tick period {label} [ms]"
+                rows.append((name, c[key], b[key], None, ""))
+            name = f"real-time ({trigger}) periods > 2 ms"
+            rows.append((name, c["periods_over_2ms"], b["periods_over_2ms"], None, ""))
+            name = f"real-time ({trigger}) lost samples (controller)"
+            rows.append((name, run["lost_samples"], None, None, ""))
+            name = f"real-time ({trigger}) missing commands (joint_sim)"
+            rows.append((name, run["missing_commands"], None, None, ""))
     if "main_job" in s:
         m = s["main_job"]
         e = m["experiment"]

@@ -96,6 +96,7 @@ controller:
     mode: lockstep                     # lockstep (answer each sample) | realtime (1 kHz loop)
     watchdog_timeout: 0.05             # s without an encoder sample: zero torque, once
     realtime_duration: 0.0             # s, realtime mode only; 0 = run until shutdown
+    realtime_trigger: sample           # realtime mode: sample (tick on arrival) | timer (1 kHz clock)
 
 recorder:
   ros__parameters:

@@ -16,11 +16,15 @@ lockstep
     Each encoder sample is answered in its subscription callback with the torque for the
     same stamp, labeled ``sample=<k>``; the simulator waits for it before integrating.
 realtime
-    As ros2_control: a 1 kHz wall-clock loop in its own thread (the executor spins in
-    another) reads the latest sample, publishes a command labeled
-    ``sample=<k>`` with the sample it was computed from (so a recorded real-time trial
-    aligns by sample), and records its tick periods, overruns and ticks without a new
-    sample.
+    A 1 kHz loop in its own thread (the executor spins in another) computes from the
+    latest sample, publishes a command labeled ``sample=<k>`` with the sample it was
+    computed from (so a recorded real-time trial aligns by sample), and records its tick
+    periods, overruns, samples it never acted on and ticks without a new sample. When
+    it ticks is ``realtime_trigger``: ``timer``, every period on the wall clock, as
+    ros2_control's update loop (the plant's clock and this one are independent: a
+    sample can be overtaken by the next before a tick reads it); ``sample``, when a new
+    sample arrives, or two periods after the last tick without one (phase-locked to the
+    plant's clock, as a controller triggered by its bus cycle).
 
 The per-sample topics (encoder in, torque out) are taken and published in serialized
 form (:mod:`joint_sim.node_cdr`, checked against rclpy at start, ordinary messages
@@ -76,8 +80,11 @@ QOS_DEPTH = 100
 DIAGNOSTICS_PERIOD = 1.0
 #: Throttle of the error logs of bad encoder messages [s] (each is still counted).
 LOG_THROTTLE = 1.0
-#: Tick periods kept when the real-time loop runs forever (the last minute at 1 kHz).
-PERIOD_RING = 60_000
+#: Trigger ``sample``: periods after the last tick at which the loop ticks without a new
+#: sample (one period of slack for the plant's jitter).
+SAMPLE_WAIT_PERIODS = 2.0
+#: Tick times kept when the real-time loop runs until shutdown (the last minute at 1 kHz).
+TICK_RING = 60_000
 
 DESCRIPTION = """\
 hilc controller: the motor-side feedback C(z) of Fig. 1 with the learner's arrays.
@@ -99,6 +106,7 @@ Parameters (the /** section and the controller section of the parameter file):
   mode                lockstep | realtime
   watchdog_timeout    zero torque when no encoder sample arrived for this long [s]
   realtime_duration   realtime mode: stop the loop after this long, 0 = forever [s]
+  realtime_trigger    realtime mode: timer (every period) | sample (on each new sample)
   feedback.*          kp, kv, ki, integrator, torque_limit (shared /** section)
 
 Example:
@@ -194,21 +202,24 @@ class ControllerNode(Node):
         )
         self.create_timer(DIAGNOSTICS_PERIOD, self.publish_diagnostics)
 
-        # Real-time loop state, sized up front (the tick-period record never grows).
+        # Real-time loop state, sized up front (the tick-time record never grows).
         self._latest: tuple[int, int, np.ndarray] | None = None
         self._latest_seq = 0
         self.ticks = 0
         self.overruns = 0
         self.ticks_without_sample = 0
         self.samples_skipped = 0
+        self._new_sample = threading.Event()
         self.rt_finished = False
         self._stats: dict[str, str] = {}
         if self.realtime:
             duration = self.params.realtime_duration
-            size = math.ceil(duration / c.sample_time) + 16 if duration > 0 else PERIOD_RING
-            self._periods = np.zeros(size)
+            # Trigger "sample" ticks once per sample, and samples can come in bursts.
+            per_period = 1 if self.params.realtime_trigger == "timer" else 2
+            size = math.ceil(per_period * duration / c.sample_time) + 16
+            self._tick_at = np.zeros(size if duration > 0 else TICK_RING)
         else:
-            self._periods = np.zeros(0)
+            self._tick_at = np.zeros(0)
             # The lockstep watchdog runs in the executor; a quarter of the timeout keeps
             # the detection delay within 1.25 timeouts at negligible cost.
             self.create_timer(max(self.params.watchdog_timeout / 4.0, 1e-3), self._watchdog)
@@ -385,13 +396,16 @@ class ControllerNode(Node):
         self._latest_seq += 1
         # One tuple assignment: the loop thread sees either the old or the new sample.
         self._latest = (self._latest_seq, k, np.array(position, dtype=float))
+        self._new_sample.set()
 
     def run_realtime(self, executor_thread: threading.Thread, context: Any) -> None:
         """The 1 kHz loop (in the calling thread) until the duration or shutdown.
 
-        Deadlines are absolute (t0 + i T), so sleep jitter does not accumulate; a tick
-        later than its deadline by more than one period is an overrun and the schedule
-        restarts from now instead of bursting through the missed ticks.
+        Trigger ``timer``: deadlines are absolute (t0 + i T), so sleep jitter does not
+        accumulate. Trigger ``sample``: a tick follows each new sample at once, and the
+        deadline is :data:`SAMPLE_WAIT_PERIODS` periods after the last tick. Either way a
+        tick later than its deadline by more than one period is an overrun and the
+        schedule restarts from now instead of bursting through the missed ticks.
 
         Parameters
         ----------
@@ -404,31 +418,41 @@ class ControllerNode(Node):
         duration = self.params.realtime_duration
         timeout = self.params.watchdog_timeout
         publish = self._publish_torque
-        periods = self._periods
+        tick_at = self._tick_at
+        on_sample = self.params.realtime_trigger == "sample"
+        new_sample = self._new_sample
+        wait = SAMPLE_WAIT_PERIODS * period if on_sample else period
         held = self._zero.copy()
         held_sample: int | None = None
         last_seq = 0
         tripped = False
         start = time.perf_counter()
         stop_at = start + duration if duration > 0 else math.inf
-        deadline = start + period
-        previous = start
+        deadline = start + wait
         self.log.info(
-            f"real-time loop: period {period * 1e3:g} ms, "
+            f"real-time loop: period {period * 1e3:g} ms, trigger {self.params.realtime_trigger}, "
             f"{'until shutdown' if duration <= 0 else f'for {duration:g} s'}"
         )
         while context.ok() and executor_thread.is_alive():
             now = time.perf_counter()
             if now >= stop_at:
                 break
-            if deadline > now:
-                time.sleep(deadline - now)
+            if on_sample:
+                if deadline > now:
+                    new_sample.wait(deadline - now)
+                new_sample.clear()  # before reading the sample: a newer one sets it again
                 now = time.perf_counter()
-            if now - deadline > period:
-                self.overruns += 1
+                if now - deadline > period:
+                    self.overruns += 1
                 deadline = now
-            periods[self.ticks % periods.size] = now - previous
-            previous = now
+            else:
+                if deadline > now:
+                    time.sleep(deadline - now)
+                    now = time.perf_counter()
+                if now - deadline > period:
+                    self.overruns += 1
+                    deadline = now
+            tick_at[self.ticks % tick_at.size] = now
             self.ticks += 1
             latest = self._latest
             if latest is not None and latest[0] != last_seq:
@@ -450,7 +474,7 @@ class ControllerNode(Node):
             # Label the command with the sample it was computed from, so that a recorded
             # real-time trial can be aligned by sample like a lockstep one.
             publish(held, held_sample)
-            deadline += period
+            deadline += wait
         # Leave the plant with zero torque, as a deactivated effort controller would.
         publish(self._zero, None)
         self.rt_finished = True
@@ -461,11 +485,21 @@ class ControllerNode(Node):
         )
         self.publish_diagnostics()
 
+    def tick_times(self) -> NDArray[np.float64]:
+        """The real-time loop's tick times so far, oldest first (``time.perf_counter``, s).
+
+        At most the last ``realtime_duration`` worth of ticks (:data:`TICK_RING` when the
+        loop runs until shutdown). ``perf_counter`` is CLOCK_MONOTONIC on Linux: the times
+        compare with other processes' ``perf_counter`` and ``monotonic`` readings.
+        """
+        size = self._tick_at.size
+        if self.ticks <= size:
+            return self._tick_at[: self.ticks].copy()
+        return np.roll(self._tick_at, -(self.ticks % size))
+
     def tick_statistics(self) -> dict[str, str]:
         """Counts and p50/p99/max tick period [ms] of the real-time loop so far."""
-        n = min(self.ticks, self._periods.size)
-        # The first period runs from the loop start to the first tick (not a full one).
-        data = self._periods[1:n] if n > 1 else self._periods[:0]
+        data = np.diff(self.tick_times())
         if data.size:
             p50, p99 = np.percentile(data, [50.0, 99.0]) * 1e3
             peak = float(data.max()) * 1e3

@@ -27,6 +27,13 @@ class ControllerParams:
     realtime_duration: float = param(
         0.0, "realtime mode: stop the loop after this long (0: run until shutdown) [s]", lo=0.0
     )
+    realtime_trigger: str = param(
+        "sample",
+        "realtime mode: timer: tick every period on the wall clock and read the latest "
+        "sample; sample: tick when a new encoder sample arrives (at the latest two "
+        "periods after the last tick), phase-locked to the plant's clock",
+        choices=("timer", "sample"),
+    )
 
 
 @dataclass(frozen=True)

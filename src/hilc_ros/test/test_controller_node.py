@@ -328,7 +328,8 @@ def test_help_and_invalid_parameter(tmp_path: Path) -> None:
     assert "watchdog_timeout" in bad.stderr
 
 
-def test_realtime_run_reports_tick_statistics(tmp_path: Path) -> None:
+@pytest.mark.parametrize("trigger", ["timer", "sample"])
+def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str) -> None:
     """5 s of the 1 kHz loop against encoder samples at about 1 kHz (no timing asserts).
 
     Topics are remapped under /rt so that the lockstep controller of the other tests does
@@ -345,6 +346,7 @@ def test_realtime_run_reports_tick_statistics(tmp_path: Path) -> None:
     ]
     args = ["--ros-args", "--params-file", str(params), "-r", "__node:=controller_rt"]
     args += ["-p", "mode:=realtime", "-p", "realtime_duration:=5.0", *remaps]
+    args += ["-p", f"realtime_trigger:={trigger}"]
     proc = H.NodeProcess("controller", args, tmp_path / "log")
     h = H.TestNode("controller_rt_test")
     stop = threading.Event()
@@ -355,11 +357,14 @@ def test_realtime_run_reports_tick_statistics(tmp_path: Path) -> None:
         n = common.n_samples
         r.next_pub.publish(pack_feedforward(arrays(41, n, seed=11, spikes=False)))
 
+        sent = [0]
+
         def feed() -> None:
             k = 0
             while not stop.is_set():
                 r.publish_sample(k % n, [0.0])
                 k += 1
+                sent[0] = k
                 time.sleep(0.001)
 
         feeder = threading.Thread(target=feed, daemon=True)
@@ -379,9 +384,17 @@ def test_realtime_run_reports_tick_statistics(tmp_path: Path) -> None:
         )
         for key in ("tick_period_p50_ms", "tick_period_p99_ms", "tick_period_max_ms"):
             assert float(stats[key]) > 0.0
-        # Deadlines are one period apart, so the loop cannot tick more than 5 s / 1 ms.
-        assert 0 < int(stats["ticks"]) <= 5001
-        assert int(stats["answered"]) > 0
+        ticks, answered = int(stats["ticks"]), int(stats["answered"])
+        idle = int(stats["ticks_without_sample"])
+        assert ticks == answered + idle
+        assert 0 < answered <= sent[0]
+        if trigger == "timer":
+            # Deadlines are one period apart: at most 5 s / 1 ms ticks.
+            assert ticks <= 5001
+        else:
+            # A tick per new sample, and without one only two periods after the last tick.
+            assert idle <= 2501
+        assert f"trigger {trigger}" in proc.log()
         # each real-time command names the sample it was computed from ("joint" only
         # before the first sample and for the final zero), so a real-time trial's bag
         # can be aligned by sample

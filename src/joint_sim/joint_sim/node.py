@@ -356,17 +356,12 @@ class JointSimNode(Node):
         """Publish sample k: the motor encoder first (the controller's round trip starts
         there), then /clock, the load encoder and the ground truth, all stamped t_k."""
         ns = self.plant.sample_index * self._sample_ns
-        qm, ql = reading.true_motor.tolist(), reading.true_load.tolist()
-        wm, wl = reading.true_motor_velocity.tolist(), reading.true_load_velocity.tolist()
-        pos = [0.0] * (2 * self.n_joints)
-        vel = [0.0] * (2 * self.n_joints)
-        pos[0::2], pos[1::2], vel[0::2], vel[1::2] = qm, ql, wm, wl
         if self._templates is not None:
             motor_t, load_t, truth_t, clock_t = self._templates
             self._pub_motor.publish(motor_t.render(ns, reading.motor.tolist()))
             self._pub_clock.publish(clock_t.render(ns))
             self._pub_load.publish(load_t.render(ns, reading.load.tolist()))
-            self._pub_truth.publish(truth_t.render(ns, pos, vel))
+            self._pub_truth.publish(truth_t.render(ns, *self._truth_arrays(reading)))
         else:
             stamp = self._stamp
             stamp.sec = ns // 1_000_000_000
@@ -383,10 +378,20 @@ class JointSimNode(Node):
             self._pub_load.publish(ld)
             g = self._truth_msg
             g.header.stamp = stamp
+            pos, vel = self._truth_arrays(reading)
             g.position = array.array("d", pos)
             g.velocity = array.array("d", vel)
             self._pub_truth.publish(g)
         self._last_publish = time.monotonic()
+
+    def _truth_arrays(self, reading: Reading) -> tuple[list[float], list[float]]:
+        """Ground-truth positions and velocities, ``<joint>/motor``, ``<joint>/load`` pairs."""
+        pos = [0.0] * (2 * self.n_joints)
+        vel = [0.0] * (2 * self.n_joints)
+        pos[0::2], pos[1::2] = reading.true_motor.tolist(), reading.true_load.tolist()
+        vel[0::2] = reading.true_motor_velocity.tolist()
+        vel[1::2] = reading.true_load_velocity.tolist()
+        return pos, vel
 
     def _publish_diagnostics(self, final: bool) -> None:
         s = self.stats

@@ -338,6 +338,8 @@ def table(results: dict[str, Any]) -> str:
             rows.append((name, run["lost_samples"], None, None, ""))
             name = f"real-time ({trigger}) missing commands (joint_sim)"
             rows.append((name, run["missing_commands"], None, None, ""))
+            name = f"real-time ({trigger}) late commands (joint_sim)"
+            rows.append((name, int(run["joint_sim"]["late_commands"]), None, None, ""))
     if "main_job" in s:
         m = s["main_job"]
         e = m["experiment"]

@@ -40,7 +40,7 @@ import argparse
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -80,6 +80,8 @@ QOS_DEPTH = 100
 DIAGNOSTICS_PERIOD = 1.0
 #: Throttle of the error logs of bad encoder messages [s] (each is still counted).
 LOG_THROTTLE = 1.0
+#: A decoded encoder sample: (stamp [ns], joint names, positions [rad]).
+Decoded = tuple[int, Sequence[str], Sequence[float]]
 #: Trigger ``sample``: periods after the last tick at which the loop ticks without a new
 #: sample (one period of slack for the plant's jitter).
 SAMPLE_WAIT_PERIODS = 2.0
@@ -245,7 +247,9 @@ class ControllerNode(Node):
         self.log.info(f"trial {ff.trial_id} arrays received; active from the next sample 0")
         self.publish_diagnostics()
 
-    def _encoder_callback(self, decode: Any, on_sample: Any) -> Any:
+    def _encoder_callback(
+        self, decode: Callable[[Any], Decoded], on_sample: Callable[[int, Sequence[float]], None]
+    ) -> Callable[[Any], None]:
         """A motor encoder callback: ``decode`` the message, check it, ``on_sample(k, q)``.
 
         ``decode`` is :func:`decode_joint_state` for messages, or
@@ -561,7 +565,7 @@ class ControllerNode(Node):
         self._diag_pub.wait_for_all_acked(Duration(seconds=timeout))
 
 
-def decode_joint_state(msg: Any) -> tuple[int, Sequence[str], Sequence[float]]:
+def decode_joint_state(msg: Any) -> Decoded:
     """(stamp [ns], joint names, positions [rad]) of a JointState message."""
     stamp = msg.header.stamp
     return stamp.sec * 1_000_000_000 + stamp.nanosec, msg.name, msg.position

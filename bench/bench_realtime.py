@@ -25,7 +25,8 @@ the whole loop) are kept beside ours as a cross-check.
 
 The baseline is a bare rclpy node with ``create_timer(0.001)`` spun by rclpy's default
 SingleThreadedExecutor, alone, for the same duration, right after (same run); its period
-is the time between consecutive callbacks.
+is the time between consecutive callbacks. A full run repeats the three (timer trigger,
+sample trigger, bare timer) :data:`REPEATS` times and reports medians.
 
 Run alone: ``.venv/bin/python bench/bench_realtime.py [--quick] [--out FILE]``.
 """
@@ -37,7 +38,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +60,8 @@ LATE_PERIOD_S = 0.002
 #: Longest wait for a process to come up or to finish beyond its duration [s].
 SLACK_S = 60.0
 PERIOD_S = 0.001
+#: Repeats of a full run (each: both triggers and the bare timer, 60 s each).
+REPEATS = 3
 #: The controller's ``realtime_trigger`` values measured, in this order.
 TRIGGERS = ("timer", "sample")
 
@@ -147,12 +150,16 @@ def _controller_values(driver: Driver) -> dict[str, str]:
 def run(
     quick: bool = False, say: Callable[[str], None] = print, workdir: Path | None = None
 ) -> dict[str, Any]:
-    """The real-time loop with the simulator for each trigger, then the bare timer.
+    """The real-time loop with the simulator for each trigger, then the bare timer; repeated.
+
+    Each repeat runs trigger ``timer``, trigger ``sample`` and the bare timer in turn (a
+    change of the machine's load affects all three alike); every figure is the median
+    over the repeats, each repeat's figures are kept under ``runs``.
 
     Parameters
     ----------
     quick
-        10 s instead of 60 s.
+        One repeat of 10 s instead of :data:`REPEATS` of 60 s.
     say
         Progress messages.
     workdir
@@ -161,46 +168,97 @@ def run(
     Returns
     -------
     dict
-        ``duration_s``, ``trial_s``, ``trial_samples``; ``triggers``: for ``timer`` and
-        ``sample`` (the controller's ``realtime_trigger``), ``controller`` (its tick
-        statistics, see :func:`tick_statistics`, with ``node_reported``,
-        ``samples_skipped``, ``ticks_without_sample``, ``answered``), ``joint_sim`` (its
-        counters), ``lost_samples`` (samples the controller never acted on),
-        ``missing_commands`` (samples the simulator integrated without a new command),
-        ``trial_within_loop``, ``timeline_s``; ``bare_timer`` (tick statistics).
+        ``duration_s``, ``repeats``, ``trial_s``, ``trial_samples``; ``triggers``: for
+        ``timer`` and ``sample`` (the controller's ``realtime_trigger``), ``controller``
+        (its tick statistics, see :func:`tick_statistics`, with ``samples_skipped``,
+        ``ticks_without_sample``, ``answered``), ``joint_sim`` (its counters),
+        ``lost_samples`` (samples the controller never acted on), ``missing_commands``
+        (samples the simulator integrated without a new command), ``late_commands``
+        (integrated commands computed from an older sample), ``trial_within_loop`` (every
+        repeat's trial ran inside the loop), and ``runs`` (each repeat's record, with the
+        node's own ``/diagnostics`` figures and a timeline); ``bare_timer``: tick
+        statistics and ``runs``.
     """
     duration = QUICK_DURATION_S if quick else DURATION_S
+    repeats = 1 if quick else REPEATS
+    runs: dict[str, list[dict[str, Any]]] = {t: [] for t in TRIGGERS}
+    bare_runs: list[dict[str, Any]] = []
     with work_dir(workdir, "realtime") as work:
-        triggers = {}
-        for trigger in TRIGGERS:
-            say(f"    controller trigger {trigger}:")
-            triggers[trigger] = _loop_run(trigger, duration, work / trigger, say)
-        say(f"    bare rclpy timer for {duration:g} s")
-        logs = work / "logs"
-        timer_periods = work / "timer_periods.npy"
-        timer = script(
-            "timer",
-            Path(__file__),
-            ["--role", "timer", "--duration", str(duration), "--periods-out", str(timer_periods)],
-            logs,
-            ros_env(logs),
-        )
-        try:
-            timer.start()
-            code = timer.wait(duration + SLACK_S)
-        finally:
-            stop_processes([timer])
-        if code != 0:
-            raise RuntimeError(timer.describe_exit(-1 if code is None else code))
-        bare = tick_statistics(np.load(timer_periods))
-    first = triggers[TRIGGERS[0]]
+        for i in range(repeats):
+            for trigger in TRIGGERS:
+                say(f"    repeat {i + 1}/{repeats}, controller trigger {trigger}:")
+                runs[trigger].append(_loop_run(trigger, duration, work / f"{trigger}_{i}", say))
+            say(f"    repeat {i + 1}/{repeats}, bare rclpy timer for {duration:g} s")
+            bare_runs.append(_bare_timer_run(duration, work / f"timer_{i}"))
+    first = runs[TRIGGERS[0]][0]
     return {
         "duration_s": duration,
+        "repeats": repeats,
         "trial_s": first["trial_s"],
         "trial_samples": first["trial_samples"],
-        "triggers": triggers,
-        "bare_timer": {"executor": "SingleThreadedExecutor", **bare},
+        "triggers": {t: _median_record(r) for t, r in runs.items()},
+        "bare_timer": {
+            "executor": "SingleThreadedExecutor",
+            **_median_of(bare_runs),
+            "runs": bare_runs,
+        },
     }
+
+
+def _median(values: Sequence[float]) -> float | int:
+    """The median; an int for counts (an odd number of them, or an integral median)."""
+    m = float(np.median(values))
+    return int(m) if all(isinstance(v, int) for v in values) and m.is_integer() else m
+
+
+def _median_of(records: Sequence[Mapping[str, Any]]) -> dict[str, float | int]:
+    """The median of each numeric field over records with the same fields."""
+    keys = [k for k, v in records[0].items() if isinstance(v, int | float)]
+    return {k: _median([r[k] for r in records]) for k in keys}
+
+
+def _median_record(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """A trigger's figures: medians over its repeats, and the repeats."""
+    late = [int(r["joint_sim"]["late_commands"]) for r in runs]
+    return {
+        "controller": _median_of([r["controller"] for r in runs]),
+        "joint_sim": _median_of([_numbers(r["joint_sim"]) for r in runs]),
+        "lost_samples": _median([r["lost_samples"] for r in runs]),
+        "missing_commands": _median([r["missing_commands"] for r in runs]),
+        "late_commands": _median(late),
+        "trial_within_loop": all(r["trial_within_loop"] for r in runs),
+        "runs": runs,
+    }
+
+
+def _numbers(values: Mapping[str, Any]) -> dict[str, float | int]:
+    """/diagnostics strings as numbers (counts as int), unreported ones left out."""
+    out: dict[str, float | int] = {}
+    for k, v in values.items():
+        if v is not None:
+            out[k] = int(v) if isinstance(v, str) and v.lstrip("-").isdigit() else float(v)
+    return out
+
+
+def _bare_timer_run(duration: float, work: Path) -> dict[str, Any]:
+    """A bare rclpy 1 kHz timer process for ``duration``; its tick statistics."""
+    logs = work / "logs"
+    periods = work / "timer_periods.npy"
+    timer = script(
+        "timer",
+        Path(__file__),
+        ["--role", "timer", "--duration", str(duration), "--periods-out", str(periods)],
+        logs,
+        ros_env(logs),
+    )
+    try:
+        timer.start()
+        code = timer.wait(duration + SLACK_S)
+    finally:
+        stop_processes([timer])
+    if code != 0:
+        raise RuntimeError(timer.describe_exit(-1 if code is None else code))
+    return tick_statistics(np.load(periods))
 
 
 def _loop_run(
@@ -337,8 +395,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     for t, r in results["triggers"].items():
         print(
-            f"trigger {t}: lost samples {r['lost_samples']}, "
-            f"missing commands {r['missing_commands']} of {r['trial_samples']}"
+            f"trigger {t}: lost samples {r['lost_samples']:g}, missing commands "
+            f"{r['missing_commands']:g}, late commands {r['late_commands']:g} of "
+            f"{results['trial_samples']}"
         )
     return 0
 

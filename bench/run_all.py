@@ -1,10 +1,11 @@
 """Run every hilc benchmark, print a table, and write ``bench/results.json``.
 
 ``.venv/bin/python bench/run_all.py --out bench/results.json [--quick]`` (``make bench``
-runs the full suite, some ten minutes on a 2-core machine). Each figure is the median
-over repeated runs (the main job's excepted: one run), and each comparison is a ratio of
-figures measured in the same run. ``--quick`` repeats less, runs the real-time loop for
-10 s instead of 60 s and the main job with one learning iteration instead of ten.
+runs the full suite, some 17 minutes on a 2-core machine, 10 of them the real-time
+section). Each figure is the median over repeated runs (the main job's excepted: one run),
+and each comparison is a ratio of figures measured in the same run. ``--quick`` repeats
+less, runs the real-time loop for 10 s instead of 60 s and the main job with one learning
+iteration instead of ten.
 
 Before each section the suite waits (``--idle-wait``, 120 s at most) until the CPUs are
 idle: other processes on a 2-core machine would skew every figure; whether it was idle is
@@ -339,7 +340,7 @@ def table(results: dict[str, Any]) -> str:
             name = f"real-time ({trigger}) missing commands (joint_sim)"
             rows.append((name, run["missing_commands"], None, None, ""))
             name = f"real-time ({trigger}) late commands (joint_sim)"
-            rows.append((name, int(run["joint_sim"]["late_commands"]), None, None, ""))
+            rows.append((name, run["late_commands"], None, None, ""))
     if "main_job" in s:
         m = s["main_job"]
         e = m["experiment"]

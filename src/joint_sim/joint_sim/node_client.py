@@ -53,6 +53,8 @@ from .node_cdr import (  # noqa: E402
 )
 
 FloatArray = NDArray[np.float64]
+#: Period of resending an unanswered ``reset`` [s] (see :meth:`LockstepClient.call`).
+RESEND_RESET_S = 1.0
 # No default QoS-event handlers: fewer waitables, a cheaper executor iteration.
 _NO_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 _NO_SUB_EVENTS = SubscriptionEventCallbacks(use_default_callbacks=False)
@@ -268,17 +270,33 @@ class LockstepClient(Node):
         return False
 
     def call(self, which: str, timeout: float = 10.0) -> Trigger.Response:
-        """Call ``"reset"`` or ``"start"``; raises TimeoutError if no answer comes."""
+        """Call ``"reset"`` or ``"start"``; raises TimeoutError if no answer comes.
+
+        An unanswered ``reset`` is sent again every :data:`RESEND_RESET_S`: right after
+        discovery a reply can be lost (the client sees the service once its request
+        reaches the server, before the reply path is matched), and a repeated reset is
+        harmless. ``start`` is sent once: a repeat would be refused if the first one had
+        started the trial.
+        """
         client = self._reset if which == "reset" else self._start
-        future = client.call_async(Trigger.Request())
+        futures = [client.call_async(Trigger.Request())]
         end = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < end:
+        resend_at = time.monotonic() + RESEND_RESET_S
+        while time.monotonic() < end:
+            done = next((f for f in futures if f.done()), None)
+            if done is not None:
+                for other in futures:
+                    if other is not done:
+                        client.remove_pending_request(other)
+                response: Trigger.Response = done.result()
+                return response
+            if which == "reset" and time.monotonic() >= resend_at:
+                futures.append(client.call_async(Trigger.Request()))
+                resend_at += RESEND_RESET_S
             self._executor.spin_once(timeout_sec=0.05)
-        result = future.result()
-        if not future.done() or result is None:
-            raise TimeoutError(f"no answer from {which} within {timeout} s")
-        response: Trigger.Response = result
-        return response
+        for f in futures:
+            client.remove_pending_request(f)
+        raise TimeoutError(f"no answer from {which} within {timeout} s")
 
     def run_trial(
         self,

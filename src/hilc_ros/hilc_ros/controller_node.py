@@ -442,9 +442,11 @@ class ControllerNode(Node):
             if now >= stop_at:
                 break
             if on_sample:
-                if deadline > now:
-                    new_sample.wait(deadline - now)
+                woken = deadline > now and new_sample.wait(deadline - now)
                 new_sample.clear()  # before reading the sample: a newer one sets it again
+                stale = self._latest is None or self._latest[0] == last_seq
+                if woken and stale:
+                    continue  # set by a sample that the previous tick already took
                 now = time.perf_counter()
                 if now - deadline > period:
                     self.overruns += 1

@@ -81,7 +81,7 @@ DIAGNOSTICS_PERIOD = 1.0
 #: Throttle of the error logs of bad encoder messages [s] (each is still counted).
 LOG_THROTTLE = 1.0
 #: A decoded encoder sample: (stamp [ns], joint names, positions [rad]).
-Decoded = tuple[int, Sequence[str], Sequence[float]]
+Decoded = tuple[int, list[str], Sequence[float]]
 #: Trigger ``sample``: periods after the last tick at which the loop ticks without a new
 #: sample (one period of slack for the plant's jitter).
 SAMPLE_WAIT_PERIODS = 2.0
@@ -192,7 +192,7 @@ class ControllerNode(Node):
         self._torque_pub = self.create_publisher(Float64MultiArray, TORQUE_TOPIC, per_sample)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, reliable)
         self.create_subscription(Float64MultiArray, NEXT_TRIAL_TOPIC, self._on_next_trial, latched)
-        self.serialized = _serialized_fast_path(self.log)
+        self.serialized = node_cdr.usable(self.log.warning)
         on_sample = self._on_sample_realtime if self.realtime else self._on_sample_lockstep
         decode = node_cdr.parse_joint_state_named if self.serialized else decode_joint_state
         self.create_subscription(
@@ -268,7 +268,7 @@ class ControllerNode(Node):
 
         return callback
 
-    def _sample(self, ns: int, names: Sequence[str], position: Sequence[float]) -> int | None:
+    def _sample(self, ns: int, names: list[str], position: Sequence[float]) -> int | None:
         """The sample index of a valid encoder sample, or None (logged and counted)."""
         try:
             k = sample_of_ns(ns, self.period_ns)
@@ -282,7 +282,7 @@ class ControllerNode(Node):
                 f"got {len(position)}",
             )
             return None
-        if names and list(names) != self.joint_names:
+        if names and names != self.joint_names:  # both lists: no copy on the hot path
             self._invalid(
                 "names",
                 f"motor encoder sample {k}: expected joints {self.joint_names}, got {list(names)}",
@@ -571,16 +571,6 @@ def decode_joint_state(msg: Any) -> Decoded:
     """(stamp [ns], joint names, positions [rad]) of a JointState message."""
     stamp = msg.header.stamp
     return stamp.sec * 1_000_000_000 + stamp.nanosec, msg.name, msg.position
-
-
-def _serialized_fast_path(log: Any) -> bool:
-    """Whether the serialized helpers agree with rclpy on this middleware (logged if not)."""
-    try:
-        node_cdr.self_check()
-    except ValueError as exc:
-        log.warning(f"serialized fast path off ({exc}); using messages")
-        return False
-    return True
 
 
 def make_node(_args: argparse.Namespace | None = None) -> ControllerNode:

@@ -20,7 +20,7 @@ callers fall back to ordinary messages.
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from hilc_core.ros_env import configure_ros_network
 
@@ -279,6 +279,23 @@ def self_check() -> None:
         raise ValueError("JointState parser disagrees with rclpy")
 
 
+def usable(warn: Callable[[str], object] | None = None) -> bool:
+    """Whether the serialized helpers agree with rclpy here (:func:`self_check`).
+
+    Parameters
+    ----------
+    warn
+        Told why not (a logger's ``warning``), if given.
+    """
+    try:
+        self_check()
+    except ValueError as exc:
+        if warn is not None:
+            warn(f"serialized fast path off ({exc}); using messages")
+        return False
+    return True
+
+
 __all__ = [
     "ClockTemplate",
     "JointStateTemplate",
@@ -287,4 +304,5 @@ __all__ = [
     "parse_joint_state_named",
     "self_check",
     "serialize_float64_multiarray",
+    "usable",
 ]

@@ -48,8 +48,8 @@ from .node import (  # noqa: E402
 )
 from .node_cdr import (  # noqa: E402
     parse_joint_state,
-    self_check,
     serialize_float64_multiarray,
+    usable,
 )
 
 FloatArray = NDArray[np.float64]
@@ -142,11 +142,7 @@ class LockstepClient(Node):
             Float64MultiArray, TORQUE_TOPIC, QOS, event_callbacks=_NO_EVENTS
         )
         # serialized fast path for the hot loop, if it agrees with rclpy here
-        try:
-            self_check()
-            self._raw = True
-        except ValueError:
-            self._raw = False
+        self._raw = usable()
         self._motor_sub = self.create_subscription(
             JointState,
             MOTOR_TOPIC,

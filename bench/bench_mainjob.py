@@ -23,7 +23,6 @@ Run alone: ``.venv/bin/python bench/bench_mainjob.py [--quick] [--out FILE]``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import subprocess
@@ -33,9 +32,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from bench_ros import peak_rss_kib, ros_env, work_dir
+from bench_ros import peak_rss_kib, ros_env, run_alone, work_dir
 from bench_simulator import CONFIG, config_data
-from hilc_core.ros_env import configure_ros_network, session_domain_id
 
 #: Learning iterations of a quick run (the configuration's, 10, otherwise).
 QUICK_ITERATIONS = 1
@@ -222,12 +220,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("bench/mainjob.json"))
     parser.add_argument("--keep-dir", type=Path, default=None, help="keep runs under this")
     args = parser.parse_args(argv)
-    if not os.environ.get("ROS_DOMAIN_ID"):
-        configure_ros_network(domain_id=session_domain_id())
-    configure_ros_network()
-    results = run(args.quick, workdir=args.keep_dir)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    results = run_alone(run, args.quick, args.out, args.keep_dir)
     e = results["experiment"]
     state = "" if e["ok"] else f" FAILED ({e['error']})"
     print(f"experiment: {e['wall_s']:.1f} s{state}")

@@ -34,7 +34,6 @@ Run alone: ``.venv/bin/python bench/bench_realtime.py [--quick] [--out FILE]``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -43,9 +42,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_ros import Driver, node, ros_env, script, set_params, work_dir, write_params
+from bench_ros import Driver, node, ros_env, run_alone, script, set_params, work_dir, write_params
 from bench_simulator import config_data, scenario
-from hilc_core.ros_env import configure_ros_network, session_domain_id
+from hilc_core.ros_env import configure_ros_network
 from hilc_ros.orchestrate import NodeProcess, stop_processes
 from numpy.typing import NDArray
 
@@ -380,12 +379,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return controller_role(args.ticks_out, args_in[len(own) :])
     if args.role == "timer":
         return timer_role(args.duration, args.periods_out)
-    if not os.environ.get("ROS_DOMAIN_ID"):
-        configure_ros_network(domain_id=session_domain_id())
-    configure_ros_network()
-    results = run(args.quick, workdir=args.keep_dir)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    results = run_alone(run, args.quick, args.out, args.keep_dir)
     rows = [(f"controller, trigger {t}", r["controller"]) for t, r in results["triggers"].items()]
     for name, st in [*rows, ("bare rclpy timer", results["bare_timer"])]:
         print(

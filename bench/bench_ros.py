@@ -66,6 +66,20 @@ RETRY_S = 0.05
 
 
 # ---------------------------------------------------------------------------- processes
+def run_alone(
+    run: Callable[..., dict[str, Any]], quick: bool, out: Path, keep_dir: Path | None
+) -> dict[str, Any]:
+    """A benchmark script run by itself: its own domain (unless ROS_DOMAIN_ID is set),
+    ``run(quick, workdir=keep_dir)``, the results as JSON to ``out``; the results."""
+    if not os.environ.get("ROS_DOMAIN_ID"):
+        configure_ros_network(domain_id=session_domain_id())
+    configure_ros_network()
+    results = run(quick, workdir=keep_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2) + "\n")
+    return results
+
+
 def ros_env(log_dir: Path) -> dict[str, str]:
     """The environment of a child ROS process: DDS on loopback, the domain of this run.
 
@@ -690,12 +704,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return ping_role(args.rounds, WARMUP_ROUND_TRIPS)
     if args.role == "probe":
         return probe_role(args.wait)
-    if not os.environ.get("ROS_DOMAIN_ID"):
-        configure_ros_network(domain_id=session_domain_id())
-    configure_ros_network()
-    results = run(args.quick, workdir=args.keep_dir)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    results = run_alone(run, args.quick, args.out, args.keep_dir)
     print(
         f"lockstep {results['rtf']:.2f}x real time, {results['samples_per_s']:.0f} samples/s = "
         f"{100 * results['fraction_of_raw_rate']:.0f} % of the raw round-trip rate "

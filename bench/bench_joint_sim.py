@@ -38,8 +38,9 @@ from hilc_core.ros_env import configure_ros_network, session_domain_id
 # other runs on this machine
 configure_ros_network(domain_id=None if os.environ.get("ROS_DOMAIN_ID") else session_domain_id())
 
+from hilc_core.config import ParameterFile  # noqa: E402
 from hilc_core.params import CommonParams  # noqa: E402
-from joint_sim.params import SimParams, load_config  # noqa: E402
+from joint_sim.params import SimParams  # noqa: E402
 from joint_sim.plant import JointSimulator  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,11 +49,11 @@ N = 80.0
 KP, KD = 1.43, 0.067  # J w^2 and 2 zeta w J, J = Jm + Jl/N^2, w = 30 rad/s, zeta = 0.7
 
 
-def reference(n_samples: int, sample_time: float) -> tuple[list[float], list[float]]:
+def reference(n_samples: int, dt: float) -> tuple[list[float], list[float]]:
     """Motor reference [rad], [rad/s]: N times +0.8 rad over 0.3-2.1 s, -0.8 over 2.4-4.2 s."""
     pos, vel = [], []
     for k in range(n_samples):
-        t = k * sample_time
+        t = k * dt
         p = v = 0.0
         for t0, d in ((0.3, 0.8), (2.4, -0.8)):
             s = min(max((t - t0) / 1.8, 0.0), 1.0)
@@ -81,7 +82,7 @@ def closed_loop_trial(plant: JointSimulator, qd: list[float], vd: list[float]) -
     The law runs on plain floats so that the time measured is the simulator's.
     """
     n = plant.n_joints
-    inv_t = 1.0 / plant.sample_time
+    inv_t = 1.0 / plant.dt
     r = plant.reset()
     prev = r.motor.tolist()
     torques = []
@@ -98,8 +99,8 @@ def closed_loop_trial(plant: JointSimulator, qd: list[float], vd: list[float]) -
 def bench_library(n_joints: int, repeats: int) -> dict[str, Any]:
     common = common_for(n_joints)
     plant = JointSimulator(common, SimParams())
-    qd, vd = reference(common.n_samples, common.sample_time)
-    duration = common.n_samples * common.sample_time
+    qd, vd = reference(common.n_samples, common.dt)
+    duration = common.n_samples * common.dt
     closed, opened = [], []
     torques = closed_loop_trial(plant, qd, vd)  # warm-up
     for _ in range(repeats):
@@ -130,9 +131,9 @@ def bench_node(repeats: int, executor: str) -> dict[str, Any]:
     from joint_sim.node_client import LockstepClient
     from rclpy.context import Context
 
-    common, _ = load_config(CONFIG)
-    qd, vd = reference(common.n_samples, common.sample_time)
-    t = common.sample_time
+    common, _ = ParameterFile.read(CONFIG).node_config("joint_sim", SimParams)
+    qd, vd = reference(common.n_samples, common.dt)
+    t = common.dt
     state = {"prev": 0.0}
 
     def pd(i: int, motor: list[float]) -> list[float]:

@@ -78,7 +78,7 @@ class LiftedILC:
 
     def __init__(self, common: CommonParams, rho: float = 1e-12) -> None:
         n = common.n_samples
-        models = joint_models(common.model, common.sample_time, 0)
+        models = joint_models(common.model, common.dt, 0)
         impulse = np.zeros(n)
         impulse[0] = 1.0
         g_lu = RationalFilter.of_model(models.plu).apply(impulse, before="zero")

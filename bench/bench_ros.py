@@ -558,7 +558,7 @@ def run(
     data = config_data()
     sc = scenario(data)
     n = sc.common.n_samples
-    duration = n * sc.common.sample_time
+    duration = n * sc.common.dt
     with work_dir(workdir, "ros") as work:
         logs = work / "logs"
         set_params(data, "joint_sim", mode="lockstep")

@@ -10,7 +10,7 @@ One 4.3 s trial of the paper's scenario (``config/hilc.yaml``) is simulated with
 * open loop: :meth:`JointSimulator.simulate` with the torques the closed loop recorded.
 
 The baseline integrates the *same* continuous model, :class:`ContinuousModel` (eqs. 34-38:
-the two-mass joint of :func:`joint_sim.model.linear_model`, the LuGre bristle state, the
+the two-mass joint of :func:`hilc_core.models.state_space`, the LuGre bristle state, the
 transmission error and both disturbances, all from :mod:`joint_sim.physics`), with
 ``solve_ivp`` driven by the same zero-order-hold torques, one ``solve_ivp`` call per
 1 ms sample (the input is discontinuous at every sample, so an adaptive solver must not
@@ -45,14 +45,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hilc_core.config import from_params, node_params, read_yaml, to_params
+from hilc_core.config import ParameterFile, from_params, to_params
 from hilc_core.controller import FeedbackController
 from hilc_core.ilc import Feedforward, ILCParams, feedforward, initial_state, make_learner
+from hilc_core.models import state_space
 from hilc_core.params import CommonParams
 from hilc_core.ros_env import configure_ros_network
 from hilc_core.runner import run_trial
-from joint_sim.model import linear_model
-from joint_sim.params import SimParams, configs_from_params
+from hilc_core.types import FloatArray
+from joint_sim.params import SimParams
 from joint_sim.physics import (
     lugre_friction,
     lugre_z_rate,
@@ -61,7 +62,6 @@ from joint_sim.physics import (
     transmission_error,
 )
 from joint_sim.plant import JointSimulator
-from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,13 +80,11 @@ CHECK_METHOD, CHECK_RTOL = "Radau", 1e-10
 #: Substep counts of the convergence table (the default is among them).
 CONVERGENCE_SUBSTEPS = (1, 2, 4, 8, 16)
 
-FloatArray = NDArray[np.float64]
-
 
 # ---------------------------------------------------------------------------- scenario
 @functools.cache
 def _read_once(path: Path) -> dict[str, Any]:
-    return read_yaml(path)
+    return ParameterFile.read(path).to_mapping()
 
 
 def config_data(path: Path = CONFIG) -> dict[str, Any]:
@@ -128,7 +126,7 @@ class Scenario:
 
     def controller(self) -> FeedbackController:
         """A fresh feedback controller C(z) of the configuration."""
-        return FeedbackController.from_params(self.common.feedback, self.common.sample_time)
+        return FeedbackController.from_params(self.common.feedback, self.common.dt)
 
     def simulator(self, substeps: int | None = None) -> JointSimulator:
         """A fresh simulator, optionally with another substep count."""
@@ -138,8 +136,8 @@ class Scenario:
 
 def scenario(data: dict[str, Any]) -> Scenario:
     """The configuration of ``data`` with trial 0's arrays (the learner's initial state)."""
-    common, sim = configs_from_params(node_params(data, "joint_sim"))
-    ilc = from_params(ILCParams, node_params(data, "learner").get("ilc", {}))
+    common, sim = ParameterFile(data).node_config("joint_sim", SimParams)
+    ilc = from_params(ILCParams, ParameterFile(data).node("learner").get("ilc", {}))
     learner = make_learner(common, ilc)
     return Scenario(common, sim, ilc, feedforward(learner, initial_state(learner)))
 
@@ -179,7 +177,7 @@ class ContinuousModel:
         d2 = d_fl(theta_l) - (kj theta_t + dj theta_t')
         x' = A x + b_u (u + d1) + b_d2 d2,   z' = omega_m - sigma0 |omega_m| z / g(omega_m)
 
-    with ``A``, ``b_u``, ``b_d2`` of :func:`joint_sim.model.linear_model`.
+    with ``A``, ``b_u``, ``b_d2`` of :func:`hilc_core.models.state_space`.
 
     Parameters
     ----------
@@ -197,11 +195,12 @@ class ContinuousModel:
         self._Bl = np.zeros((n5, n_joints))
         self._Bz = np.zeros((n5, n_joints))
         for j in range(n_joints):
-            A4, B4, _ = linear_model(sim.plant, j, disturbance_inputs=True)
+            linear = state_space(sim.plant, j)
+            A4, B4 = np.asarray(linear.A), np.asarray(linear.B)
             s = 5 * j
             self._A[s : s + 4, s : s + 4] = A4
             self._Bm[s : s + 4, j] = B4[:, 0]
-            self._Bl[s : s + 4, j] = B4[:, 2]
+            self._Bl[s : s + 4, j] = B4[:, 1]
             self._Bz[s + 4, j] = 1.0
         self._sim = sim
         p, fr, te = sim.plant, sim.friction, sim.transmission_error
@@ -259,7 +258,7 @@ class ContinuousModel:
         return out
 
     def simulate(
-        self, torques: FloatArray, sample_time: float, method: str, rtol: float
+        self, torques: FloatArray, dt: float, method: str, rtol: float
     ) -> tuple[FloatArray, int]:
         """Integrate a ZOH torque sequence, one solve_ivp call per sample.
 
@@ -267,7 +266,7 @@ class ContinuousModel:
         ----------
         torques
             (n_joints, n_samples) [N m], applied over ``[t_k, t_k+1)``.
-        sample_time
+        dt
             T [s].
         method
             solve_ivp method (``LSODA``, ``Radau``, ...).
@@ -288,10 +287,10 @@ class ContinuousModel:
         nfev = 0
         for k in range(n_samples):
             out[k] = x
-            t0 = k * sample_time
+            t0 = k * dt
             sol = solve_ivp(
                 self.rhs,
-                (t0, t0 + sample_time),
+                (t0, t0 + dt),
                 x,
                 method=method,
                 rtol=rtol,
@@ -349,7 +348,7 @@ def _match(
     tried = []
     for rtol in RTOLS:
         t0 = time.perf_counter()
-        states, nfev = model.simulate(torques, sc.common.sample_time, method, rtol)
+        states, nfev = model.simulate(torques, sc.common.dt, method, rtol)
         wall = time.perf_counter() - t0
         err = error_counts(Angles.of_states(states), ref, sc.sim)
         tried.append({"rtol": rtol, "wall_s": wall, "nfev": nfev, "error": err})
@@ -384,7 +383,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     single_torques = np.zeros(0)
     for n_joints in (1, 6):
         sc = scenario(with_joints(data, n_joints))
-        duration = sc.common.n_samples * sc.common.sample_time
+        duration = sc.common.n_samples * sc.common.dt
         results["trial_s"] = duration
         plant, controller = sc.simulator(), sc.controller()
         closed, record = timed(
@@ -426,7 +425,7 @@ def run(quick: bool = False) -> dict[str, Any]:
             ]
             if not quick:
                 t0 = time.perf_counter()
-                states, _ = model.simulate(torques, sc.common.sample_time, CHECK_METHOD, CHECK_RTOL)
+                states, _ = model.simulate(torques, sc.common.dt, CHECK_METHOD, CHECK_RTOL)
                 results["reference"]["independent_check"] = {
                     "method": CHECK_METHOD,
                     "rtol": CHECK_RTOL,
@@ -443,7 +442,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         method, rtol = chosen["method"], chosen["rtol"]
         ivp_times, ivp_out = timed(
             lambda model=model, torques=torques, sc=sc, method=method, rtol=rtol: model.simulate(
-                torques, sc.common.sample_time, method, rtol
+                torques, sc.common.dt, method, rtol
             ),
             ivp_repeats,
             warmup=False,

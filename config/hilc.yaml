@@ -6,7 +6,7 @@
 /**:
   ros__parameters:
     joint_names: [joint1]
-    sample_time: 0.001                 # s, 1 kHz ZOH [P]
+    dt: 0.001                 # s, 1 kHz ZOH [P]
     trajectory:                        # desired load trajectory (Fig. 4), fourth-order profiles
       duration: 4.3                    # s, trial length [M]
       move_starts: [0.30, 2.40]        # s [M]

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from hilc_core.config import read_yaml
+from hilc_core.config import ParameterFile
 from hilc_core.params import TrajectoryParams
 from hilc_core.trajectory import desired_load
 from hilc_ros.bag import read_trial
@@ -29,7 +29,7 @@ TRAJECTORY = {"duration": 1.0, "move_starts": [0.1], "move_distances": [0.2]}
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     tmp = tmp_path_factory.mktemp("experiment")
-    data = read_yaml(ROOT / "config" / "hilc.yaml")
+    data = ParameterFile.read(ROOT / "config" / "hilc.yaml").to_mapping()
     data["/**"]["ros__parameters"]["trajectory"].update(TRAJECTORY)
     data.setdefault("experiment", {"ros__parameters": {}})["ros__parameters"].update(
         {"iterations": ITERATIONS, "settings": SETTINGS}
@@ -49,11 +49,11 @@ def test_results_json_is_complete(experiment: tuple[Path, dict]) -> None:
     out, results = experiment
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk == json.loads(json.dumps(results))
-    assert on_disk["schema"] == "hilc.results/1"
+    assert on_disk["schema"] == "hilc.results/2"
     assert set(on_disk["cases"]) == {"accurate", "model_error"}
     fields = {
         "trial_id", "load_rms", "load_max", "true_load_rms", "true_load_max",
-        "ep_rms", "gamma_u", "gamma_r",
+        "ep_rms", "gamma_u", "gamma_r", "counts", "source",
     }  # fmt: skip
     for case in on_disk["cases"].values():
         assert set(case["settings"]) == set(SETTINGS)
@@ -62,7 +62,8 @@ def test_results_json_is_complete(experiment: tuple[Path, dict]) -> None:
             assert [m["trial_id"] for m in run["iterations"]] == list(range(ITERATIONS + 1))
             for m in run["iterations"]:
                 assert set(m) == fields
-                assert all(math.isfinite(v) for v in m.values())
+                figures = [v for k, v in m.items() if k not in ("trial_id", "counts", "source")]
+                assert all(math.isfinite(x) for v in figures for x in v)
     for key in ("config", "package_versions", "wall_time_s", "convergence", "quantization_floor"):
         assert key in on_disk
     assert on_disk["package_versions"]["rosbags"] != "not installed"
@@ -98,17 +99,17 @@ def test_results_match_the_bags_they_came_from(experiment: tuple[Path, dict]) ->
             for i, (bag, m) in enumerate(zip(bags, run["iterations"], strict=True)):
                 rec = read_trial(bag, 1, n, 1e-3, expected_trial_id=i)
                 error = q_ld - rec.data.load[0]
-                assert m["load_rms"] == pytest.approx(np.sqrt(np.mean(error**2)), rel=1e-12)
-                assert m["load_max"] == pytest.approx(np.max(np.abs(error)), rel=1e-12)
+                assert m["load_rms"][0] == pytest.approx(np.sqrt(np.mean(error**2)), rel=1e-12)
+                assert m["load_max"][0] == pytest.approx(np.max(np.abs(error)), rel=1e-12)
                 assert rec.true_load is not None
                 true_error = q_ld - rec.true_load[0]
-                assert m["true_load_rms"] == pytest.approx(
+                assert m["true_load_rms"][0] == pytest.approx(
                     np.sqrt(np.mean(true_error**2)), rel=1e-12
                 )
                 # the learner node measured the same trial the same way while it ran
                 node = next(x for x in logged if x["trial_id"] == i)
-                assert node["load_rms"][0] == pytest.approx(m["load_rms"], rel=1e-12)
-                assert node["gamma_u"][0] == pytest.approx(m["gamma_u"], rel=1e-12)
+                assert node["load_rms"][0] == pytest.approx(m["load_rms"][0], rel=1e-12)
+                assert node["gamma_u"][0] == pytest.approx(m["gamma_u"][0], rel=1e-12)
         # the initial run does not depend on the setting: every setting's trial 0 is the same
-        firsts = {run["iterations"][0]["load_rms"] for run in case["settings"].values()}
+        firsts = {run["iterations"][0]["load_rms"][0] for run in case["settings"].values()}
         assert max(firsts) == pytest.approx(min(firsts), rel=1e-12)

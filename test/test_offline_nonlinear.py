@@ -14,16 +14,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hilc_core.config import ParameterFile
 from hilc_core.convergence import setting_beta
 from hilc_core.ilc import ILCParams, make_learner
+from hilc_core.metrics import TrialMetrics
 from hilc_core.models import perturbed
 from hilc_core.params import ModelParams
-from hilc_core.runner import IterationMetrics, run_setting
-from joint_sim.params import load_config
+from hilc_core.runner import run_setting
+from joint_sim.params import SimParams
 from joint_sim.plant import JointSimulator
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "hilc.yaml"
-COMMON, SIM = load_config(CONFIG)
+COMMON, SIM = ParameterFile.read(CONFIG).node_config("joint_sim", SimParams)
 HIGHER = {"jm": -1.0, "jl": -1.0, "kj": 1.0, "dj": 1.0, "dm": -1.0, "dl": -1.0}
 LOWER = {name: -sign for name, sign in HIGHER.items()}
 SETTINGS = ["none", "refilc_l", "trqilc_m", "refilc_l+trqilc_m", "refilc_l+trqilc_l"]
@@ -35,7 +37,7 @@ DIVERGENT = {"15% error, resonances down": perturbed(SIM.plant, 0.15, LOWER)}
 
 
 @functools.cache
-def _run(case: str, setting: str, iterations: int) -> tuple[IterationMetrics, ...]:
+def _run(case: str, setting: str, iterations: int) -> tuple[TrialMetrics, ...]:
     nominal = {**NOMINALS, **DIVERGENT}[case]
     learner = make_learner(COMMON, ILCParams(setting=setting), model=nominal)
     plant = JointSimulator(COMMON, SIM)

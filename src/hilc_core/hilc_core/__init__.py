@@ -1,8 +1,136 @@
 """hilc_core: hybrid two-stage model-based iterative learning control (no ROS imports).
 
-Signals are numpy arrays with joints along the first axis and time (1 kHz samples) along
-the last. Equation numbers refer to Chen and Tomizuka, "A Two-Stage Model Based Iterative
-Learning Control Scheme for a Class of MIMO Mismatched Linear Systems" (ASME ISFA 2012).
+Signals are numpy arrays with joints along the first axis and time (samples of period
+``dt``) along the last. Equation numbers refer to Chen and Tomizuka, "A Two-Stage Model
+Based Iterative Learning Control Scheme for a Class of MIMO Mismatched Linear Systems"
+(ASME ISFA 2012).
+
+One module per concept:
+
+* :mod:`~hilc_core.config`, :mod:`~hilc_core.params`: typed, validated configuration and
+  the parameter file;
+* :mod:`~hilc_core.models`: the joint's nominal models (eqs. 34-40) and their ZOH
+  discretization; :mod:`~hilc_core.inversion`: exact stable inversion;
+  :mod:`~hilc_core.qfilter`: the zero-phase Q filters; :mod:`~hilc_core.controller`: the
+  feedback C; :mod:`~hilc_core.trajectory`: the desired load trajectory;
+* :mod:`~hilc_core.ilc`: the reference and torque ILC and their hybrid gains (eqs. 17-33);
+  :mod:`~hilc_core.metrics`: the figures of a trial;
+* :mod:`~hilc_core.convergence`: Theorem 1 over frequency and uncertainty (Fig. 6);
+* :mod:`~hilc_core.runner`: closed-loop trials offline, around any plant.
+
+The names below are the public API; everything else is internal.
 """
 
-__version__ = "0.1.0"
+from .config import ConfigError, ParameterFile, from_params, param, to_params
+from .controller import FeedbackController
+from .convergence import (
+    BetaCurves,
+    UncertaintyResult,
+    beta_curves,
+    loop_response,
+    setting_beta,
+    uncertainty_analysis,
+)
+from .ilc import (
+    SETTINGS,
+    Diagnostics,
+    Feedforward,
+    GainRule,
+    ILCParams,
+    Learner,
+    LearnerState,
+    Setting,
+    TrialData,
+    feedforward,
+    initial_state,
+    make_learner,
+    paper_gains,
+    parse_setting,
+    update,
+)
+from .inversion import RationalFilter, inverse_of
+from .metrics import TrialMetrics, trial_metrics
+from .models import (
+    DiscreteModel,
+    JointModels,
+    joint_models,
+    perturbed,
+    resonances,
+    sign_corners,
+    state_space,
+)
+from .params import (
+    DYNAMIC_PARAMETERS,
+    CommonParams,
+    FeedbackParams,
+    ModelParams,
+    TrajectoryParams,
+    node_config,
+)
+from .qfilter import ZeroPhaseLowPass, design_q
+from .runner import LinearPlant, Plant, RunResult, TrialRecord, run_setting, run_trial
+from .trajectory import Trajectory, desired_load, plan
+from .types import ComplexArray, FloatArray, IntArray
+
+__version__ = "0.2.0"
+
+__all__ = [
+    "DYNAMIC_PARAMETERS",
+    "SETTINGS",
+    "BetaCurves",
+    "CommonParams",
+    "ComplexArray",
+    "ConfigError",
+    "Diagnostics",
+    "DiscreteModel",
+    "FeedbackController",
+    "FeedbackParams",
+    "Feedforward",
+    "FloatArray",
+    "GainRule",
+    "ILCParams",
+    "IntArray",
+    "JointModels",
+    "Learner",
+    "LearnerState",
+    "LinearPlant",
+    "ModelParams",
+    "ParameterFile",
+    "Plant",
+    "RationalFilter",
+    "RunResult",
+    "Setting",
+    "Trajectory",
+    "TrajectoryParams",
+    "TrialData",
+    "TrialMetrics",
+    "TrialRecord",
+    "UncertaintyResult",
+    "ZeroPhaseLowPass",
+    "beta_curves",
+    "design_q",
+    "desired_load",
+    "feedforward",
+    "from_params",
+    "initial_state",
+    "inverse_of",
+    "joint_models",
+    "loop_response",
+    "make_learner",
+    "node_config",
+    "paper_gains",
+    "param",
+    "parse_setting",
+    "perturbed",
+    "plan",
+    "resonances",
+    "run_setting",
+    "run_trial",
+    "setting_beta",
+    "sign_corners",
+    "state_space",
+    "to_params",
+    "trial_metrics",
+    "uncertainty_analysis",
+    "update",
+]

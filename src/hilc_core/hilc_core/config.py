@@ -17,11 +17,14 @@ YAML files use ROS's layout::
     joint_sim:                 # parameters of one node
       ros__parameters: {...}
 
-:func:`load_node_params` merges the two sections exactly as ``--params-file`` does.
+:class:`ParameterFile` reads such a file once and merges the two sections exactly as
+``--params-file`` does; :func:`hilc_core.params.node_config` validates a node's merged
+parameters into its typed configuration.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import typing
@@ -295,52 +298,152 @@ def to_params(config: Any) -> dict[str, Any]:
     return out
 
 
-def read_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a ROS 2 parameter file, failing with a message that names it."""
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read parameter file ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping of node names, got {_describe(data)}")
-    return data
+class ParameterFile:
+    """A ROS 2 parameter file, read once: node name -> its ``ros__parameters``.
 
+    ROS's layout: a ``/**`` section applies to every node, then each node's own section
+    (a section may also be named ``/<node>``). :meth:`node` merges them exactly as
+    ``--params-file`` does; :meth:`updated` gives a copy with some parameters changed (how
+    an orchestrator writes the file its nodes start with); :meth:`dump` writes it back.
 
-def node_params(data: Mapping[str, Any], node_name: str, source: str = "") -> dict[str, Any]:
-    """The ``ros__parameters`` a node named ``node_name`` receives from a parameter file.
+    Parameters
+    ----------
+    data
+        The file's content: section name -> ``{"ros__parameters": {...}}``.
+    source
+        Where it came from (for messages).
 
-    Wildcard sections (``/**``) apply first, then the node's own section, as in rcl.
+    Raises
+    ------
+    ConfigError
+        If ``data`` is not a mapping of sections each holding ``ros__parameters``.
     """
-    merged: dict[str, Any] = {}
-    for key in ("/**", node_name, "/" + node_name):
-        section = data.get(key)
-        if section is None:
-            continue
-        if not isinstance(section, Mapping) or "ros__parameters" not in section:
-            raise ConfigError(
-                f"{source or 'parameters'}: section {key!r} must contain 'ros__parameters'"
-            )
-        _merge(merged, section["ros__parameters"] or {})
-    return merged
+
+    def __init__(self, data: Mapping[str, Any], source: str = "parameters") -> None:
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{source}: expected a mapping of node names, got {_describe(data)}")
+        sections: dict[str, dict[str, Any]] = {}
+        for key, section in data.items():
+            if not isinstance(section, Mapping) or "ros__parameters" not in section:
+                raise ConfigError(f"{source}: section {key!r} must contain 'ros__parameters'")
+            params = section["ros__parameters"] or {}
+            if not isinstance(params, Mapping):
+                raise ConfigError(
+                    f"{source}: {key}.ros__parameters: expected a mapping of parameters, "
+                    f"got {_describe(params)}"
+                )
+            sections[str(key)] = _nested(params)
+        self._sections = sections
+        self.source = source
+
+    @classmethod
+    def read(cls, path: str | Path) -> ParameterFile:
+        """Read a parameter file, failing with a message that names it.
+
+        Raises
+        ------
+        ConfigError
+            If the file is missing, unreadable, not YAML, empty or not in ROS's layout.
+        """
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read parameter file ({exc.strerror})") from None
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+        if data is None:
+            raise ConfigError(f"{path}: the parameter file is empty")
+        return cls(data, str(path))
+
+    @property
+    def sections(self) -> tuple[str, ...]:
+        """The section names, in file order."""
+        return tuple(self._sections)
+
+    def section(self, name: str) -> dict[str, Any]:
+        """A copy of one section's own parameters (nested; empty if absent)."""
+        return copy.deepcopy(self._sections.get(name, {}))
+
+    def node(self, name: str) -> dict[str, Any]:
+        """The ``ros__parameters`` a node named ``name`` receives (``/**`` first, as rcl)."""
+        merged: dict[str, Any] = {}
+        for key in ("/**", name, "/" + name):
+            if key in self._sections:
+                _merge(merged, self._sections[key])
+        return merged
+
+    def node_config(self, name: str, own: type[T]) -> tuple[Any, T]:
+        """The typed configuration of node ``name``: ``(CommonParams, own)``.
+
+        Shorthand for :func:`hilc_core.params.node_config` on :meth:`node`.
+
+        Raises
+        ------
+        ConfigError
+            Naming the parameter, what was expected and what was given.
+        """
+        from .params import node_config  # params builds on this module
+
+        return node_config(self.node(name), own, name)
+
+    def updated(self, changes: Mapping[str, Mapping[str, Any]]) -> ParameterFile:
+        """A copy with ``changes`` (section -> nested or dotted parameters) merged in."""
+        data = {key: {"ros__parameters": copy.deepcopy(v)} for key, v in self._sections.items()}
+        for key, values in changes.items():
+            target = data.setdefault(key, {"ros__parameters": {}})["ros__parameters"]
+            _merge(target, _nested(values))
+        return ParameterFile(data, self.source)
+
+    def to_mapping(self) -> dict[str, Any]:
+        """The file's content in ROS's layout, plain YAML types."""
+        return {key: {"ros__parameters": _plain(v)} for key, v in self._sections.items()}
+
+    def dump(self, header: str = "") -> str:
+        """The file as YAML text (``header`` lines become comments at the top)."""
+        comment = "".join(f"# {line}\n" for line in header.splitlines())
+        return comment + yaml.safe_dump(self.to_mapping(), sort_keys=False)
+
+    def write(self, path: str | Path, header: str = "") -> Path:
+        """Write the file (see :meth:`dump`); returns ``path``."""
+        path = Path(path)
+        path.write_text(self.dump(header))
+        return path
+
+
+def _nested(mapping: Mapping[str, Any]) -> dict[str, Any]:
+    """Dotted keys to nested mappings (``{'ilc.setting': x}`` -> ``{'ilc': {'setting': x}}``)."""
+    out: dict[str, Any] = {}
+    for key, value in mapping.items():
+        *parents, leaf = str(key).split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        if isinstance(value, Mapping):
+            _merge(node.setdefault(leaf, {}), _nested(value))
+        else:
+            node[leaf] = _plain(value)
+    return out
+
+
+def _plain(value: Any) -> Any:
+    """YAML-safe copies: mappings to dicts, tuples to lists."""
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
 
 
 def _merge(into: dict[str, Any], update: Mapping[str, Any]) -> None:
+    """Merge ``update`` into ``into`` recursively (later values win, as in rcl)."""
     for key, value in update.items():
-        if isinstance(value, Mapping) and isinstance(into.get(key), dict):
-            _merge(into[key], value)
-        elif isinstance(value, Mapping):
-            into[key] = {}
+        if isinstance(value, Mapping):
+            if not isinstance(into.get(key), dict):
+                into[key] = {}
             _merge(into[key], value)
         else:
-            into[key] = value
-
-
-def load_node_params(path: str | Path, node_name: str) -> dict[str, Any]:
-    """Read ``path`` and return the nested parameters of ``node_name``."""
-    return node_params(read_yaml(path), node_name, str(path))
+            into[key] = _plain(value)
 
 
 def per_joint(values: tuple[float, ...], n_joints: int, name: str) -> tuple[float, ...]:
@@ -352,23 +455,15 @@ def per_joint(values: tuple[float, ...], n_joints: int, name: str) -> tuple[floa
     return values
 
 
-def dataclass_replace(config: T, **changes: Any) -> T:
-    """``dataclasses.replace`` that keeps validation errors as :class:`ConfigError`."""
-    return typing.cast(T, dataclasses.replace(typing.cast(Any, config), **changes))
-
-
 __all__ = [
     "ConfigError",
     "ParamSpec",
+    "ParameterFile",
     "check_value",
-    "dataclass_replace",
     "flatten",
     "from_params",
-    "load_node_params",
-    "node_params",
     "param",
     "parameter_specs",
     "per_joint",
-    "read_yaml",
     "to_params",
 ]

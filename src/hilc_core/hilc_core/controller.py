@@ -20,8 +20,8 @@ import control as ct
 import numpy as np
 from numpy.typing import NDArray
 
-from .models import FloatArray
 from .params import FeedbackParams
+from .types import FloatArray
 
 
 def coefficients(params: FeedbackParams, dt: float) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -121,3 +121,10 @@ def continuous_transfer_function(params: FeedbackParams, joint: int = 0) -> ct.T
     """``C(s) = (kv + ki/s)(s + kp)`` of one joint (for comparison with the discrete one)."""
     kp, kv, ki = params.kp[joint], params.kv[joint], params.ki[joint]
     return ct.tf([kv, kv * kp + ki, ki * kp], [1.0, 0.0])
+
+
+__all__ = [
+    "FeedbackController",
+    "coefficients",
+    "continuous_transfer_function",
+]

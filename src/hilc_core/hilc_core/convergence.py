@@ -49,29 +49,20 @@ Fig. 6.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Literal
 
 import control as ct
 import numpy as np
-from matplotlib.figure import Figure
 from numpy.typing import NDArray
 from scipy import optimize
 
 from .controller import FeedbackController
 from .ilc import ILCParams, Setting, Variant, parse_setting
-from .models import (
-    ComplexArray,
-    FloatArray,
-    JointModels,
-    joint_models,
-    perturbed,
-    sign_corners,
-)
+from .models import JointModels, joint_models, perturbed, sign_corners
 from .params import DYNAMIC_PARAMETERS, CommonParams, FeedbackParams, ModelParams
 from .qfilter import ZeroPhaseLowPass, design_q
+from .types import ComplexArray, FloatArray
 
 #: Default number of frequencies of the analysis grid.
 DEFAULT_N_FREQUENCIES = 1000
@@ -377,7 +368,7 @@ def setting_beta(
     setting = parse_setting(setting) if isinstance(setting, str) else setting
     ilc = ILCParams() if ilc is None else ilc
     nominal_model = common.model if nominal_model is None else nominal_model
-    dt = common.sample_time
+    dt = common.dt
     freq_hz = default_frequencies(dt) if freq_hz is None else np.asarray(freq_hz, dtype=float)
     q = _q_filter(ilc, dt)
     true = make_loop(true_model, common.feedback, dt, joint)
@@ -544,7 +535,7 @@ def uncertainty_analysis(
     """
     ilc = ILCParams() if ilc is None else ilc
     nominal_model = common.model if nominal_model is None else nominal_model
-    dt = common.sample_time
+    dt = common.dt
     freq_hz = default_frequencies(dt) if freq_hz is None else np.asarray(freq_hz, dtype=float)
     q = _q_filter(ilc, dt).frequency_response(freq_hz)
     nominal = make_loop(nominal_model, common.feedback, dt, joint).response(freq_hz)
@@ -582,109 +573,19 @@ def uncertainty_analysis(
     return results
 
 
-def _db(x: FloatArray, floor_db: float) -> FloatArray:
-    """``20 log10 |x|`` [dB], clipped below at ``floor_db`` (exact zeros included)."""
-    mag = np.maximum(np.abs(np.asarray(x, dtype=float)), 10.0 ** (floor_db / 20.0))
-    return np.asarray(20.0 * np.log10(mag), dtype=float)
-
-
-FrequencyUnit = Literal["rad/s", "Hz"]
-
-
-def plot_fig6(
-    results: Mapping[Variant, UncertaintyResult],
-    highlight: Sequence[tuple[str, BetaCurves]] = (),
-    q: FloatArray | None = None,
-    units: FrequencyUnit = "rad/s",
-    floor_db: float = -300.0,
-    path: str | Path | None = None,
-    dpi: float = 120.0,
-) -> Figure:
-    """The analogue of Fig. 6: ``|beta_r|`` and ``|beta_u|`` [dB] over frequency.
-
-    One row per variant (``P̂u = P̂lu``: load-side model; ``P̂mu``: motor-side model),
-    columns ``beta_r`` (eq. 20) and ``beta_u`` (eq. 27). Each panel shows the band
-    between the best and the worst sample of the uncertainty grid, the worst-case
-    envelope, the 0 dB line (Theorem 1's bound) and, for ``beta_r``, the worst case of
-    the approximation eq. 31. The curve of the nominal plant itself (true = nominal) is
-    identically zero (``-inf`` dB: the learning filter inverts it exactly) and so is
-    not drawn; ``highlight`` adds the curves of chosen true plants instead (e.g. the
-    15 % case), and ``q`` the Q filter's magnitude (the rate of an ILC that does not
-    learn, ``L = 0``) for reference.
-
-    Parameters
-    ----------
-    results
-        Variant -> grid result (:func:`uncertainty_analysis`), on common frequencies.
-    highlight
-        ``(label, curves)`` pairs, drawn on the row of ``curves.variant``.
-    q
-        ``Q(e^jwT)`` at the results' frequencies, or None.
-    units
-        Frequency axis: ``"rad/s"`` (as the paper) or ``"Hz"``; log scale either way.
-    floor_db
-        Values below this [dB] are drawn at it.
-    path
-        If given, the figure is saved there (PNG by the suffix).
-    dpi
-        Resolution of the saved file [dots per inch].
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-        The figure (Agg canvas, no display needed).
-    """
-    variants = list(results)
-    fig = Figure(figsize=(11.0, 3.6 * max(len(variants), 1)))
-    axes = fig.subplots(max(len(variants), 1), 2, squeeze=False)
-    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.08, top=0.95, wspace=0.2, hspace=0.35)
-    scale = 2.0 * np.pi if units == "rad/s" else 1.0
-    names = {"L": "load-side model P̂lu", "M": "motor-side model P̂mu"}
-    for row, variant in enumerate(variants):
-        res = results[variant]
-        x = res.freq_hz * scale
-        panels = (
-            ("reference ILC: |beta_r| (eq. 20)", res.best_beta_r, res.beta_r),
-            ("torque ILC: |beta_u| (eq. 27)", res.best_beta_u, res.beta_u),
-        )
-        for col, (title, best, worst) in enumerate(panels):
-            ax = axes[row][col]
-            label = f"+-{100 * res.magnitude:g} % grid ({res.n_samples} plants)"
-            ax.fill_between(
-                x,
-                _db(best, floor_db),
-                _db(worst, floor_db),
-                color="C0",
-                alpha=0.25,
-                label=f"{label}: band",
-            )
-            ax.semilogx(x, _db(worst, floor_db), color="C0", lw=1.5, label="worst case")
-            if col == 0:
-                ax.semilogx(
-                    x,
-                    _db(res.beta_r_approx, floor_db),
-                    color="C2",
-                    ls="--",
-                    lw=1.0,
-                    label="worst case of eq. 31",
-                )
-            for k, (text, curve) in enumerate(h for h in highlight if h[1].variant == variant):
-                values = curve.beta_r if col == 0 else curve.beta_u
-                ax.semilogx(
-                    curve.freq_hz * scale,
-                    _db(values, floor_db),
-                    color=f"C{3 + k}",
-                    lw=1.0,
-                    label=text,
-                )
-            if q is not None:
-                ax.semilogx(x, _db(q, floor_db), color="0.5", ls=":", lw=1.0, label="|Q|")
-            ax.axhline(0.0, color="k", lw=0.8, label="0 dB")
-            ax.set_title(f"{title}, {names[variant]}", fontsize=9)
-            ax.set_xlabel(f"frequency [{units}]")
-            ax.set_ylabel("magnitude [dB]")
-            ax.grid(True, which="major", alpha=0.3)
-            ax.legend(fontsize=7, loc="lower left")
-    if path is not None:
-        fig.savefig(Path(path), dpi=dpi)
-    return fig
+__all__ = [
+    "DEFAULT_F_MIN_HZ",
+    "DEFAULT_N_FREQUENCIES",
+    "BetaCurves",
+    "Loop",
+    "LoopResponse",
+    "SettingBeta",
+    "UncertaintyResult",
+    "beta_curves",
+    "default_frequencies",
+    "loop_response",
+    "make_loop",
+    "setting_beta",
+    "uncertainty_analysis",
+    "uncertainty_directions",
+]

@@ -40,14 +40,14 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
 from .config import ConfigError, param
 from .inversion import RationalFilter, inverse_of
-from .models import FloatArray, joint_models
+from .models import joint_models
 from .params import CommonParams, ModelParams
 from .qfilter import ZeroPhaseLowPass, check_rolloff, design_q
 from .trajectory import desired_load
+from .types import FloatArray
 
 Variant = Literal["L", "M"]
 
@@ -252,7 +252,7 @@ def make_learner(
     """
     setting = parse_setting(ilc.setting)
     model = common.model if model is None else model
-    dt, n = common.sample_time, common.n_samples
+    dt, n = common.dt, common.n_samples
     n_ext = n + ilc.extension
     models = [joint_models(model, dt, j) for j in range(common.n_joints)]
     q = design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
@@ -559,6 +559,22 @@ def _gains(
     return learner.gain_rule(ep_norm_sq, ep1_norm_sq)
 
 
-def as_float_array(x: NDArray[np.float64]) -> FloatArray:
-    """``x`` as a float64 array (for callers holding lists or other dtypes)."""
-    return np.asarray(x, dtype=float)
+__all__ = [
+    "SETTINGS",
+    "Diagnostics",
+    "Feedforward",
+    "GainRule",
+    "ILCParams",
+    "Learner",
+    "LearnerState",
+    "Setting",
+    "TrialData",
+    "Variant",
+    "feedforward",
+    "initial_state",
+    "make_learner",
+    "paper_gains",
+    "parse_setting",
+    "update",
+    "validate_trial",
+]

@@ -35,7 +35,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from .models import ComplexArray, DiscreteModel, FloatArray
+from .models import DiscreteModel
+from .types import ComplexArray, FloatArray
 
 Before = Literal["hold", "zero"]
 
@@ -197,3 +198,11 @@ class RationalFilter:
 def inverse_of(model: DiscreteModel) -> RationalFilter:
     """Stable (acausal) inverse ``P^-1`` of a discrete model."""
     return RationalFilter.of_model(model).inverse()
+
+
+__all__ = [
+    "UNIT_CIRCLE_TOL",
+    "Before",
+    "RationalFilter",
+    "inverse_of",
+]

@@ -16,16 +16,13 @@ from typing import Literal
 
 import control as ct
 import numpy as np
-from numpy.typing import NDArray
 
 from .config import ConfigError
 from .params import DYNAMIC_PARAMETERS, ModelParams
+from .types import ComplexArray, FloatArray
 
 Output = Literal["motor", "load"]
 Input = Literal["torque", "load_torque"]
-
-FloatArray = NDArray[np.float64]
-ComplexArray = NDArray[np.complex128]
 
 
 def state_space(params: ModelParams, joint: int = 0) -> ct.StateSpace:
@@ -223,3 +220,18 @@ def resonances(params: ModelParams, joint: int = 0) -> tuple[float, float]:
     anti = np.sqrt(kj / jl) / (2 * np.pi)
     res = np.sqrt(kj * (1.0 / jl + 1.0 / (n * n * jm))) / (2 * np.pi)
     return float(anti), float(res)
+
+
+__all__ = [
+    "DiscreteModel",
+    "Input",
+    "JointModels",
+    "Output",
+    "discretize",
+    "joint_models",
+    "perturbed",
+    "resonances",
+    "sign_corners",
+    "state_space",
+    "transfer_function",
+]

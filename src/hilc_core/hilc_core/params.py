@@ -147,7 +147,7 @@ class CommonParams:
     """The ``/**`` section: what every node of the graph agrees on."""
 
     joint_names: tuple[str, ...] = param(["joint1"], "joint names, one per joint", min_len=1)
-    sample_time: float = param(0.001, "sample time T [s]", lo=1e-5, hi=1.0)
+    dt: float = param(0.001, "sample time T [s]", lo=1e-5, hi=1.0)
     trajectory: TrajectoryParams = field(default_factory=TrajectoryParams)
     model: ModelParams = field(default_factory=ModelParams)
     feedback: FeedbackParams = field(default_factory=FeedbackParams)
@@ -174,23 +174,25 @@ class CommonParams:
 
     @property
     def n_samples(self) -> int:
-        """Samples per trial, ``round(duration / sample_time)``."""
-        return round(self.trajectory.duration / self.sample_time)
+        """Samples per trial, ``round(duration / dt)``."""
+        return round(self.trajectory.duration / self.dt)
 
 
 _COMMON_KEYS = frozenset(f.name for f in fields(CommonParams))
 
 
-def split_node_params(
-    params: Mapping[str, Any], own: type[T], where: str
-) -> tuple[CommonParams, T]:
-    """Validate a node's merged parameters: the ``/**`` part and the node's own part.
+def node_config(params: Mapping[str, Any], own: type[T], where: str) -> tuple[CommonParams, T]:
+    """Validate a node's merged parameters into the shared part and the node's own part.
+
+    The one way a node's configuration is built: from a parameter file
+    (:meth:`hilc_core.config.ParameterFile.node`) offline, or from the node's declared ROS
+    parameters in a running node. A configuration with per-joint lists (a ``for_joints``
+    method, as the simulator's) gets them broadcast to the joints of the ``/**`` section.
 
     Parameters
     ----------
     params
-        Nested or dotted mapping, as :func:`hilc_core.config.load_node_params` or a
-        node's declared ROS parameters give it.
+        Nested or dotted mapping of the ``/**`` and the node's parameters, merged.
     own
         The node's configuration dataclass.
     where
@@ -199,9 +201,25 @@ def split_node_params(
     Raises
     ------
     ConfigError
-        Naming the parameter, what was expected and what was given.
+        Naming the parameter, what was expected and what was given (an unknown parameter
+        included: a typo must not fall back to a default silently).
     """
     flat = flatten(params)
     common = {k: v for k, v in flat.items() if k.split(".", 1)[0] in _COMMON_KEYS}
     rest = {k: v for k, v in flat.items() if k.split(".", 1)[0] not in _COMMON_KEYS}
-    return from_params(CommonParams, common), from_params(own, rest, where=where)
+    shared = from_params(CommonParams, common)
+    config = from_params(own, rest, where=where)
+    for_joints = getattr(config, "for_joints", None)
+    if callable(for_joints):
+        config = for_joints(shared.n_joints)
+    return shared, config
+
+
+__all__ = [
+    "DYNAMIC_PARAMETERS",
+    "CommonParams",
+    "FeedbackParams",
+    "ModelParams",
+    "TrajectoryParams",
+    "node_config",
+]

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from .config import ConfigError
-from .models import FloatArray
+from .types import FloatArray
 
 #: Samples of held signal added at each edge before filtering (the slowest Butterworth
 #: mode at 30 Hz decays by ~0.93 per sample at 1 kHz: 600 samples leave 1e-19).
@@ -122,3 +122,12 @@ def check_rolloff(
             f"(|Q L| above 2 x cutoff below its value at the cutoff), got order {q.order}: "
             f"|Q L| reaches {margin:.3g} x its cutoff value"
         )
+
+
+__all__ = [
+    "DEFAULT_PAD",
+    "ZeroPhaseLowPass",
+    "check_rolloff",
+    "design_q",
+    "rolloff_margin",
+]

@@ -20,7 +20,6 @@ import numpy as np
 
 from .controller import FeedbackController
 from .ilc import (
-    Diagnostics,
     Feedforward,
     Learner,
     LearnerState,
@@ -29,8 +28,10 @@ from .ilc import (
     initial_state,
     update,
 )
-from .models import FloatArray, state_space
+from .metrics import TrialMetrics, trial_metrics
+from .models import state_space
 from .params import FeedbackParams, ModelParams
+from .types import FloatArray
 
 
 class Reading(Protocol):
@@ -185,54 +186,10 @@ def run_trial(
 
 
 @dataclass(frozen=True)
-class IterationMetrics:
-    """Per-iteration figures of one setting (per joint arrays, shape ``(n_joints,)``).
-
-    Attributes
-    ----------
-    trial_id
-        0 for the initial run, k for the k-th learning iteration.
-    load_rms, load_max
-        Load error measured through the load encoder [rad].
-    true_load_rms, true_load_max
-        Load error of the true (unquantized) load angle [rad].
-    ep_rms
-        RMS of the model-following error e_p (eq. 21) of this trial [rad].
-    gamma_u, gamma_r
-        Gains the update after this trial used (eqs. 32-33).
-    """
-
-    trial_id: int
-    load_rms: FloatArray
-    load_max: FloatArray
-    true_load_rms: FloatArray
-    true_load_max: FloatArray
-    ep_rms: FloatArray
-    gamma_u: FloatArray
-    gamma_r: FloatArray
-
-
-def metrics(record: TrialRecord, diagnostics: Diagnostics, learner: Learner) -> IterationMetrics:
-    """The figures of one trial and the update that followed it."""
-    n = learner.n_samples
-    true_error = learner.q_ld[:, :n] - record.true_load
-    return IterationMetrics(
-        trial_id=record.data.trial_id,
-        load_rms=diagnostics.load_rms,
-        load_max=diagnostics.load_max,
-        true_load_rms=np.sqrt(np.mean(true_error**2, axis=-1)),
-        true_load_max=np.max(np.abs(true_error), axis=-1),
-        ep_rms=diagnostics.ep_rms,
-        gamma_u=diagnostics.gamma_u,
-        gamma_r=diagnostics.gamma_r,
-    )
-
-
-@dataclass(frozen=True)
 class RunResult:
     """An initial run plus K iterations of one setting."""
 
-    metrics: tuple[IterationMetrics, ...]
+    metrics: tuple[TrialMetrics, ...]
     records: tuple[TrialRecord, ...]
     final_state: LearnerState
 
@@ -244,7 +201,7 @@ def run_setting(
     n_iterations: int,
     seed: int | None = None,
     keep_records: bool = False,
-    progress: Callable[[IterationMetrics], None] | None = None,
+    progress: Callable[[TrialMetrics], None] | None = None,
 ) -> RunResult:
     """Trial 0 (no learning) and ``n_iterations`` learning iterations.
 
@@ -268,15 +225,27 @@ def run_setting(
     controller = FeedbackController.from_params(feedback, learner.dt)
     state = initial_state(learner)
     ff = feedforward(learner, state)
-    all_metrics: list[IterationMetrics] = []
+    all_metrics: list[TrialMetrics] = []
     records: list[TrialRecord] = []
     for _ in range(n_iterations + 1):
         record = run_trial(plant, controller, ff, seed)
         ff, state, diagnostics = update(record.data, state, learner)
-        m = metrics(record, diagnostics, learner)
+        m = trial_metrics(diagnostics, learner, record.true_load)
         all_metrics.append(m)
         if keep_records:
             records.append(record)
         if progress is not None:
             progress(m)
     return RunResult(tuple(all_metrics), tuple(records), state)
+
+
+__all__ = [
+    "LinearPlant",
+    "LinearReading",
+    "Plant",
+    "Reading",
+    "RunResult",
+    "TrialRecord",
+    "run_setting",
+    "run_trial",
+]

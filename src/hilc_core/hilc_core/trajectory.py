@@ -57,8 +57,7 @@ from numpy.typing import NDArray
 
 from .config import ConfigError
 from .params import TrajectoryParams
-
-FloatArray = NDArray[np.float64]
+from .types import FloatArray
 
 #: Snap sign of each of the fifteen segments of a positive move.
 SNAP_PATTERN: tuple[int, ...] = (1, 0, -1, 0, -1, 0, 1, 0, -1, 0, 1, 0, 1, 0, -1)
@@ -187,7 +186,7 @@ class Trajectory:
     position, velocity, acceleration, jerk, snap : ndarray
         Desired load position [rad] and its derivatives [rad/s, rad/s^2, rad/s^3,
         rad/s^4].
-    sample_time : float
+    dt : float
         Sample time T [s].
     moves : tuple of MoveTiming
         Timing of each move.
@@ -201,7 +200,7 @@ class Trajectory:
     acceleration: FloatArray
     jerk: FloatArray
     snap: FloatArray
-    sample_time: float
+    dt: float
     moves: tuple[MoveTiming, ...] = ()
     move_starts: tuple[float, ...] = ()
 
@@ -276,13 +275,13 @@ def _largest_feasible(g: FloatArray, target: float) -> float:
     return u
 
 
-def _ceil_samples(duration: float, sample_time: float) -> int:
+def _ceil_samples(duration: float, dt: float) -> int:
     """``duration`` rounded up to whole samples, ignoring rounding error (see above)."""
-    r = duration / sample_time
+    r = duration / dt
     return max(math.ceil(r - _ROUNDING_TOLERANCE * max(1.0, r)), 0)
 
 
-def plan_move(distance: float, limits: Limits, sample_time: float = 0.0) -> MoveTiming:
+def plan_move(distance: float, limits: Limits, dt: float = 0.0) -> MoveTiming:
     """Time parameters of a fourth-order move, after [1]_.
 
     For t_d, t_j, t_a, t_v in turn, the parameter is made as large as the bounds allow
@@ -299,7 +298,7 @@ def plan_move(distance: float, limits: Limits, sample_time: float = 0.0) -> Move
         Signed distance [rad]; 0 gives an empty move.
     limits : Limits
         Bounds on velocity, acceleration, jerk and snap.
-    sample_time : float, optional
+    dt : float, optional
         Sample time T [s]; 0 (the default) plans in continuous time, without rounding.
 
     Returns
@@ -336,10 +335,8 @@ def plan_move(distance: float, limits: Limits, sample_time: float = 0.0) -> Move
     """
     if not math.isfinite(distance):
         raise ConfigError(f"distance: expected a finite value [rad], got {distance!r}")
-    if not (math.isfinite(sample_time) and sample_time >= 0.0):
-        raise ConfigError(
-            f"sample_time: expected a finite value >= 0 [s] (0: continuous), got {sample_time!r}"
-        )
+    if not (math.isfinite(dt) and dt >= 0.0):
+        raise ConfigError(f"dt: expected a finite value >= 0 [s] (0: continuous), got {dt!r}")
     x = abs(distance)
     if x == 0.0:
         return MoveTiming(0.0, 0.0, 0.0, 0.0, 0.0, distance)
@@ -352,14 +349,14 @@ def plan_move(distance: float, limits: Limits, sample_time: float = 0.0) -> Move
             _largest_feasible(g, b / d)
             for g, b in zip(_gain_polynomials(unknown), bounds, strict=True)
         )
-        if sample_time == 0.0:
+        if dt == 0.0:
             # Continuous time: only clean up roundoff (a bound tight at u = 0).
             times[i] = 0.0 if i > 0 and u <= 1e-12 * times[0] else u
             continue
-        n = _ceil_samples(u, sample_time)
+        n = _ceil_samples(u, dt)
         if i == 0:
             n = max(n, 1)
-        times[i] = n * sample_time
+        times[i] = n * dt
         if i < 3:
             d = min(d, *(b / g for g, b in zip(_gains(times), bounds, strict=True)))
             continue
@@ -367,30 +364,30 @@ def plan_move(distance: float, limits: Limits, sample_time: float = 0.0) -> Move
         d_exact = x / _gains(times)[3]
         while d_exact > d * (1.0 + _SNAP_TOLERANCE):  # t_v was rounded down
             n += 1
-            times[3] = n * sample_time
+            times[3] = n * dt
             d_exact = x / _gains(times)[3]
         d = d_exact
     return MoveTiming(times[0], times[1], times[2], times[3], d, distance)
 
 
-def _segment_samples(move: MoveTiming, sample_time: float) -> NDArray[np.int64]:
+def _segment_samples(move: MoveTiming, dt: float) -> NDArray[np.int64]:
     """Length of each of the fifteen segments in samples; checks they are whole."""
-    exact = np.array([move.times[i] for i in SEGMENT_PARAMETER]) / sample_time
+    exact = np.array([move.times[i] for i in SEGMENT_PARAMETER]) / dt
     counts = np.rint(exact).astype(np.int64)
     if np.any(np.abs(exact - counts) > 1e-6):
         raise ConfigError(
             f"move timing: expected segment durations that are multiples of the sample "
-            f"time {sample_time} s (plan_move with that sample time), got "
+            f"time {dt} s (plan_move with that sample time), got "
             f"t_d, t_j, t_a, t_v = {move.times} s"
         )
     return counts
 
 
 def _sample_move(
-    move: MoveTiming, start: int, n_samples: int, sample_time: float
+    move: MoveTiming, start: int, n_samples: int, dt: float
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """Position, velocity, acceleration, jerk, snap of one move starting at sample ``start``."""
-    T = sample_time
+    T = dt
     counts = _segment_samples(move, T)
     _, snaps = move.segments()
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -425,7 +422,7 @@ def compose(
     moves: Sequence[MoveTiming],
     start_samples: Sequence[int],
     n_samples: int,
-    sample_time: float,
+    dt: float,
 ) -> Trajectory:
     """Moves with dwells in between, sampled exactly at ``t_k = k T``, ``k = 0..n-1``.
 
@@ -436,12 +433,12 @@ def compose(
     Parameters
     ----------
     moves : sequence of MoveTiming
-        Timing of each move, planned with this ``sample_time``.
+        Timing of each move, planned with this ``dt``.
     start_samples : sequence of int
         Sample index at which each move starts, increasing.
     n_samples : int
         Number of samples of the trajectory.
-    sample_time : float
+    dt : float
         Sample time T [s].
 
     Returns
@@ -454,15 +451,15 @@ def compose(
         If a move starts before sample 0, moves overlap (a move starts before the previous
         one has ended), or a move has not ended by the last sample ``(n - 1) T``.
     """
-    if not (math.isfinite(sample_time) and sample_time > 0.0):
-        raise ConfigError(f"sample_time: expected a finite value > 0 [s], got {sample_time!r}")
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ConfigError(f"dt: expected a finite value > 0 [s], got {dt!r}")
     if n_samples < 1:
         raise ConfigError(f"n_samples: expected at least 1 sample, got {n_samples}")
     if len(moves) != len(start_samples):
         raise ConfigError(
             f"start_samples: expected {len(moves)} value(s), one per move, got {len(start_samples)}"
         )
-    T = sample_time
+    T = dt
     last = (n_samples - 1) * T
     previous_end = 0
     for i, (move, start) in enumerate(zip(moves, start_samples, strict=True)):
@@ -499,13 +496,13 @@ def compose(
         acceleration=signals[2],
         jerk=signals[3],
         snap=signals[4],
-        sample_time=T,
+        dt=T,
         moves=tuple(moves),
         move_starts=tuple(s * T for s in start_samples),
     )
 
 
-def plan(params: TrajectoryParams, sample_time: float) -> Trajectory:
+def plan(params: TrajectoryParams, dt: float) -> Trajectory:
     """The desired load trajectory of one trial (Fig. 4 of the reproduced paper).
 
     Each move of ``params`` is planned with :func:`plan_move` in discrete time and
@@ -516,7 +513,7 @@ def plan(params: TrajectoryParams, sample_time: float) -> Trajectory:
     ----------
     params : TrajectoryParams
         Trial length [s], move start times [s] and signed distances [rad], bounds.
-    sample_time : float
+    dt : float
         Sample time T [s].
 
     Returns
@@ -539,21 +536,34 @@ def plan(params: TrajectoryParams, sample_time: float) -> Trajectory:
     >>> [round(e, 9) for e in traj.move_ends]
     [2.1, 4.2]
     """
-    if not (math.isfinite(sample_time) and sample_time > 0.0):
-        raise ConfigError(f"sample_time: expected a finite value > 0 [s], got {sample_time!r}")
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ConfigError(f"dt: expected a finite value > 0 [s], got {dt!r}")
     limits = Limits.from_params(params)
-    n_samples = round(params.duration / sample_time)
-    moves = [plan_move(x, limits, sample_time) for x in params.move_distances]
-    starts = [round(s / sample_time) for s in params.move_starts]
-    return compose(moves, starts, n_samples, sample_time)
+    n_samples = round(params.duration / dt)
+    moves = [plan_move(x, limits, dt) for x in params.move_distances]
+    starts = [round(s / dt) for s in params.move_starts]
+    return compose(moves, starts, n_samples, dt)
 
 
-def desired_load(params: TrajectoryParams, sample_time: float, n_joints: int) -> FloatArray:
+def desired_load(params: TrajectoryParams, dt: float, n_joints: int) -> FloatArray:
     """The desired load position of every joint, shape ``(n_joints, n_samples)`` [rad].
 
-    Every joint follows the same profile, :func:`plan` ``(params, sample_time).position``.
+    Every joint follows the same profile, :func:`plan` ``(params, dt).position``.
     """
     if n_joints < 1:
         raise ConfigError(f"n_joints: expected at least 1 joint, got {n_joints}")
-    position = plan(params, sample_time).position
+    position = plan(params, dt).position
     return np.tile(position, (n_joints, 1))
+
+
+__all__ = [
+    "SEGMENT_PARAMETER",
+    "SNAP_PATTERN",
+    "Limits",
+    "MoveTiming",
+    "Trajectory",
+    "compose",
+    "desired_load",
+    "plan",
+    "plan_move",
+]

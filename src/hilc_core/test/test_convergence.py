@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import functools
 import itertools
-from pathlib import Path
 
 import control as ct
 import numpy as np
@@ -28,20 +27,19 @@ from hilc_core.convergence import (
     default_frequencies,
     loop_response,
     make_loop,
-    plot_fig6,
     setting_beta,
     uncertainty_analysis,
     uncertainty_directions,
 )
 from hilc_core.ilc import ILCParams, Variant, feedforward, initial_state, make_learner, update
-from hilc_core.models import FloatArray, perturbed, sign_corners, state_space
+from hilc_core.models import perturbed, sign_corners, state_space
 from hilc_core.params import DYNAMIC_PARAMETERS, CommonParams, ModelParams
 from hilc_core.qfilter import design_q
 from hilc_core.runner import LinearPlant, run_trial
-from matplotlib.figure import Figure
+from hilc_core.types import FloatArray
 
 COMMON = CommonParams()
-DT = COMMON.sample_time
+DT = COMMON.dt
 N = COMMON.n_samples
 NOMINAL = COMMON.model
 FREQS = default_frequencies(DT, 400)
@@ -262,37 +260,6 @@ def test_conditions_hold_for_small_uncertainty() -> None:
     res = uncertainty_analysis(COMMON, magnitude=0.05, n_random=8, freq_hz=FREQS)
     for r in res.values():
         assert r.holds
-
-
-def test_fig6_plot(grid50: dict[Variant, UncertaintyResult], tmp_path: Path) -> None:
-    f = grid50["L"].freq_hz
-    highlight = [
-        (
-            f"15 % ({v})",
-            beta_curves(
-                loop_response(TRUE_15, COMMON.feedback, DT, f),
-                loop_response(NOMINAL, COMMON.feedback, DT, f),
-                design_q(30.0, 4, DT).frequency_response(f),
-                design_q(30.0, 4, DT).frequency_response(f),
-                v,
-            ),
-        )
-        for v in VARIANTS
-    ]
-    path = tmp_path / "fig6.png"
-    fig = plot_fig6(
-        grid50, highlight, q=design_q(30.0, 4, DT).frequency_response(f), path=path, dpi=50
-    )
-    assert isinstance(fig, Figure)
-    assert len(fig.axes) == 4
-    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    for ax in fig.axes:
-        assert ax.get_xscale() == "log"
-        assert any(np.allclose(line.get_ydata(), 0.0) for line in ax.get_lines())  # 0 dB
-        # the x axis is in rad/s: the grid's first frequency times 2 pi
-        assert min(np.min(line.get_xdata()) for line in ax.get_lines()[:1]) == pytest.approx(
-            2 * np.pi * f[0]
-        )
 
 
 # --- the time domain: contraction of the update differences ---------------------------

@@ -23,7 +23,7 @@ from hilc_core.runner import LinearPlant, run_setting, run_trial
 
 COMMON = CommonParams()
 N = COMMON.n_samples
-T = np.arange(N) * COMMON.sample_time
+T = np.arange(N) * COMMON.dt
 # A smooth, repeatable motor-side torque disturbance [N m]: the error a linear plant equal
 # to the nominal model would otherwise not have (F1, F2 invert it exactly).
 MOTOR_DISTURBANCE = (0.2 * np.sin(2 * np.pi * (T - 3.0)) * np.exp(-(((T - 3.3) / 0.3) ** 2)))[None]
@@ -31,13 +31,13 @@ LOAD_DISTURBANCE = (5.0 * np.exp(-(((T - 1.8) / 0.1) ** 2)))[None]
 
 
 def _plant(common: CommonParams = COMMON) -> LinearPlant:
-    return LinearPlant(common.model, common.sample_time, MOTOR_DISTURBANCE, LOAD_DISTURBANCE)
+    return LinearPlant(common.model, common.dt, MOTOR_DISTURBANCE, LOAD_DISTURBANCE)
 
 
 def test_feedforward_alone_is_exact_on_the_nominal_linear_plant() -> None:
     """Without disturbances, F1 and F2 (eqs. 5-6) leave only rounding error."""
     learner = make_learner(COMMON, ILCParams(setting="none"))
-    result = run_setting(LinearPlant(COMMON.model, COMMON.sample_time), learner, COMMON.feedback, 0)
+    result = run_setting(LinearPlant(COMMON.model, COMMON.dt), learner, COMMON.feedback, 0)
     assert result.metrics[0].load_max[0] < 1e-9  # 0.8 rad moves tracked to 1e-9 rad
 
 
@@ -53,7 +53,7 @@ def test_refilc_l_reduces_load_error_1e3_within_3_iterations() -> None:
 def test_hybrid_gains_follow_eqs_32_33() -> None:
     learner = make_learner(COMMON, ILCParams(setting="refilc_l+trqilc_l"))
     controller_plant = _plant()
-    controller = FeedbackController.from_params(COMMON.feedback, COMMON.sample_time)
+    controller = FeedbackController.from_params(COMMON.feedback, COMMON.dt)
     state = initial_state(learner)
     ff = feedforward(learner, state)
     norms, gammas = [], []
@@ -148,7 +148,7 @@ def test_mimo_equals_single_joint_runs(setting: str) -> None:
     d_m = np.vstack([MOTOR_DISTURBANCE, 0.5 * MOTOR_DISTURBANCE])
     d_l = np.vstack([LOAD_DISTURBANCE, -0.3 * LOAD_DISTURBANCE])
     both = run_setting(
-        LinearPlant(common.model, common.sample_time, d_m, d_l),
+        LinearPlant(common.model, common.dt, d_m, d_l),
         make_learner(common, ilc),
         common.feedback,
         3,
@@ -156,7 +156,7 @@ def test_mimo_equals_single_joint_runs(setting: str) -> None:
     for j in range(2):
         one = _single(common, j)
         alone = run_setting(
-            LinearPlant(one.model, one.sample_time, d_m[j : j + 1], d_l[j : j + 1]),
+            LinearPlant(one.model, one.dt, d_m[j : j + 1], d_l[j : j + 1]),
             make_learner(one, ilc),
             one.feedback,
             3,

@@ -32,11 +32,20 @@ def _band_limited_at_rest(n: int, cutoff_hz: float, seed: int) -> np.ndarray:
     return np.asarray(signal.sosfiltfilt(sos, rng.standard_normal(n) * x) * x)
 
 
-@pytest.mark.parametrize(("output", "row"), [("motor", 0), ("load", 1)])
-def test_state_space_matches_eqs_34_35(output: str, row: int) -> None:
-    """The physical-state model has the transfer functions written in the paper."""
-    ss = state_space(PARAMS)[row, 0]
-    tf = transfer_function(PARAMS, output)  # type: ignore[arg-type]
+@pytest.mark.parametrize(
+    ("output", "inp", "row", "col"),
+    [
+        ("motor", "torque", 0, 0),  # Pmu, eq. 34
+        ("load", "torque", 1, 0),  # Plu, eq. 35
+        ("motor", "load_torque", 0, 1),  # Pmd2, eq. 36
+        ("load", "load_torque", 1, 1),  # Pld2, eq. 37
+    ],
+)
+def test_state_space_matches_eqs_34_37(output: str, inp: str, row: int, col: int) -> None:
+    """The physical-state model (the one the simulator integrates too) has the transfer
+    functions written in the paper, from the torque and from the load-side disturbance."""
+    ss = state_space(PARAMS)[row, col]
+    tf = transfer_function(PARAMS, output, inp)  # type: ignore[arg-type]
     w = 2 * np.pi * FREQS
     a = ss.frequency_response(w).complex.ravel()
     b = tf.frequency_response(w).complex.ravel()
@@ -47,6 +56,16 @@ def test_resonances_as_scenario() -> None:
     anti, res = resonances(PARAMS)
     assert anti == pytest.approx(10.7, abs=0.1)
     assert res == pytest.approx(18.6, abs=0.1)
+    # they are the natural frequencies |s| of Pmu's complex zero pair (eq. 34) and pole
+    # pair: the damping (zeta about 0.05 and 0.09) moves a natural frequency of this
+    # two-mass system by O(zeta^2), well below 1 %
+    pmu = state_space(PARAMS)[0, 0]
+    zeros = [z for z in np.atleast_1d(ct.zeros(pmu)) if abs(z.imag) > 1.0]
+    poles = [p for p in np.atleast_1d(ct.poles(pmu)) if abs(p.imag) > 1.0]
+    assert len(zeros) == 2
+    assert len(poles) == 2
+    assert abs(zeros[0]) / (2 * np.pi) == pytest.approx(anti, rel=0.01)
+    assert abs(poles[0]) / (2 * np.pi) == pytest.approx(res, rel=0.01)
 
 
 def test_zoh_model_matches_python_control_c2d() -> None:

@@ -29,10 +29,10 @@ REGIMES = Limits(velocity=1.0, acceleration=2.0, jerk=10.0, snap=100.0)
 REL = 1e-12  # roundoff allowance, relative
 
 
-def _single(move: MoveTiming, sample_time: float, pad: int = 7) -> tuple[Trajectory, int]:
+def _single(move: MoveTiming, dt: float, pad: int = 7) -> tuple[Trajectory, int]:
     """One move starting at sample ``pad``, then ``pad + 1`` samples at rest."""
-    n_move = round(move.duration / sample_time)
-    return compose([move], [pad], pad + n_move + 1 + pad, sample_time), n_move
+    n_move = round(move.duration / dt)
+    return compose([move], [pad], pad + n_move + 1 + pad, dt), n_move
 
 
 def _random_cases(seed: int, n: int) -> list[tuple[float, Limits, float]]:
@@ -47,8 +47,8 @@ def _random_cases(seed: int, n: int) -> list[tuple[float, Limits, float]]:
             snap=10 ** rng.uniform(1.5, 4.5),
         )
         distance = float(rng.choice([-1.0, 1.0]) * 10 ** rng.uniform(-5.0, 0.7))
-        sample_time = float(rng.choice([0.001, 0.0025, 0.004]))
-        cases.append((distance, limits, sample_time))
+        dt = float(rng.choice([0.001, 0.0025, 0.004]))
+        cases.append((distance, limits, dt))
     return cases
 
 
@@ -133,12 +133,10 @@ def test_the_cases_cover_every_regime() -> None:
     assert plan_move(0.5, REGIMES, 0.0).t_acc > 0.0  # acceleration held, v not reached
 
 
-@pytest.mark.parametrize(("distance", "limits", "sample_time"), CASES)
-def test_bounds_hold_and_distance_is_exact(
-    distance: float, limits: Limits, sample_time: float
-) -> None:
-    move = plan_move(distance, limits, sample_time)
-    traj, n_move = _single(move, sample_time)
+@pytest.mark.parametrize(("distance", "limits", "dt"), CASES)
+def test_bounds_hold_and_distance_is_exact(distance: float, limits: Limits, dt: float) -> None:
+    move = plan_move(distance, limits, dt)
+    traj, n_move = _single(move, dt)
     slack = 1 + REL
     assert 0.0 < move.snap <= limits.snap * slack
     assert np.max(np.abs(traj.snap)) <= limits.snap * slack
@@ -157,7 +155,7 @@ def test_bounds_hold_and_distance_is_exact(
     )
     k = 7 + n_move - 1
     p, v, a, j, s = traj.derivatives()[:, k]
-    h = sample_time
+    h = dt
     landed = p + v * h + a * h**2 / 2 + j * h**3 / 6 + s * h**4 / 24
     assert landed == pytest.approx(distance, rel=REL, abs=1e-15)
     assert traj.position[-1] == distance
@@ -165,23 +163,21 @@ def test_bounds_hold_and_distance_is_exact(
     assert np.all(np.diff(traj.position) * math.copysign(1.0, distance) >= -1e-15 * x)
 
 
-@pytest.mark.parametrize(("distance", "limits", "sample_time"), CASES)
-def test_snap_levels_and_switching_instants(
-    distance: float, limits: Limits, sample_time: float
-) -> None:
-    move = plan_move(distance, limits, sample_time)
-    counts = np.array(move.times) / sample_time
+@pytest.mark.parametrize(("distance", "limits", "dt"), CASES)
+def test_snap_levels_and_switching_instants(distance: float, limits: Limits, dt: float) -> None:
+    move = plan_move(distance, limits, dt)
+    counts = np.array(move.times) / dt
     np.testing.assert_allclose(counts, np.rint(counts), rtol=0, atol=1e-9)
-    traj, _ = _single(move, sample_time)
+    traj, _ = _single(move, dt)
     d = math.copysign(move.snap, distance)
     assert set(np.unique(traj.snap).tolist()) <= {d, 0.0, -d}
     # Run-length of the sampled snap = the fifteen segments, zero-length ones dropped.
     durations, snaps = move.segments()
     np.testing.assert_array_equal(snaps, d * np.array(SNAP_PATTERN, dtype=float))
     expected = [
-        (value, round(n / sample_time))
+        (value, round(n / dt))
         for value, n in zip(snaps, durations, strict=True)
-        if round(n / sample_time) > 0
+        if round(n / dt) > 0
     ]
     change = np.flatnonzero(np.diff(traj.snap)) + 1
     edges = np.concatenate([[0], change, [traj.n_samples]])
@@ -196,14 +192,14 @@ def test_snap_levels_and_switching_instants(
     assert runs == merged
 
 
-@pytest.mark.parametrize(("distance", "limits", "sample_time"), CASES[::3])
+@pytest.mark.parametrize(("distance", "limits", "dt"), CASES[::3])
 def test_samples_are_the_exact_integral_of_the_snap(
-    distance: float, limits: Limits, sample_time: float
+    distance: float, limits: Limits, dt: float
 ) -> None:
     """Zero-order-hold snap integrated exactly over one sample gives the next sample."""
-    move = plan_move(distance, limits, sample_time)
-    traj, _ = _single(move, sample_time)
-    h = sample_time
+    move = plan_move(distance, limits, dt)
+    traj, _ = _single(move, dt)
+    h = dt
     p, v, a, j, s = (x[:-1] for x in traj.derivatives())
     scale = np.max(np.abs(traj.derivatives()), axis=1)
     step = [
@@ -217,14 +213,12 @@ def test_samples_are_the_exact_integral_of_the_snap(
         assert err <= 1e-12 * scale[i] + 1e-15, f"derivative {i}: {err}"
 
 
-@pytest.mark.parametrize(("distance", "limits", "sample_time"), CASES[::2])
-def test_finite_differences_match_derivatives(
-    distance: float, limits: Limits, sample_time: float
-) -> None:
+@pytest.mark.parametrize(("distance", "limits", "dt"), CASES[::2])
+def test_finite_differences_match_derivatives(distance: float, limits: Limits, dt: float) -> None:
     """(x[k+1] - x[k]) / T - x'[k] = x'' T/2 + x''' T^2/6 + ... (Taylor), bounded by peaks."""
-    move = plan_move(distance, limits, sample_time)
-    traj, _ = _single(move, sample_time)
-    h = sample_time
+    move = plan_move(distance, limits, dt)
+    traj, _ = _single(move, dt)
+    h = dt
     sig = traj.derivatives()
     peak = [move.peak_velocity, move.peak_acceleration, move.peak_jerk, move.snap]
     for i in range(3):
@@ -234,10 +228,10 @@ def test_finite_differences_match_derivatives(
         assert np.max(np.abs(fd - sig[i + 1][:-1])) <= bound * (1 + 1e-9) + roundoff
 
 
-@pytest.mark.parametrize(("distance", "limits", "sample_time"), CASES[::2])
-def test_starts_and_ends_at_rest(distance: float, limits: Limits, sample_time: float) -> None:
-    move = plan_move(distance, limits, sample_time)
-    traj, n_move = _single(move, sample_time, pad=3)
+@pytest.mark.parametrize(("distance", "limits", "dt"), CASES[::2])
+def test_starts_and_ends_at_rest(distance: float, limits: Limits, dt: float) -> None:
+    move = plan_move(distance, limits, dt)
+    traj, n_move = _single(move, dt, pad=3)
     for sig in (traj.velocity, traj.acceleration, traj.jerk):
         np.testing.assert_array_equal(sig[:4], 0.0)  # sample 3 is the start: at rest
         assert sig[3 + n_move - 1] != 0.0  # still moving on the last sample of the move
@@ -295,7 +289,7 @@ def test_trajectory_arrays_are_read_only() -> None:
     with pytest.raises(ValueError, match="read-only"):
         traj.position[0] = 1.0
     with pytest.raises(dataclasses.FrozenInstanceError):
-        traj.sample_time = 0.002  # type: ignore[misc]
+        traj.dt = 0.002  # type: ignore[misc]
 
 
 def test_overlapping_moves_are_rejected() -> None:
@@ -318,8 +312,8 @@ def test_move_past_the_trial_end_is_rejected() -> None:
         (lambda: Limits(0.5, -5.0, 100.0, 2000.0), r"limits\.acceleration.*> 0.*-5"),
         (lambda: Limits(0.5, 5.0, math.inf, 2000.0), r"limits\.jerk.*finite"),
         (lambda: plan_move(math.nan, DEFAULT, T), r"distance: expected a finite"),
-        (lambda: plan_move(0.8, DEFAULT, -T), r"sample_time.*>= 0"),
-        (lambda: plan(TrajectoryParams(), 0.0), r"sample_time.*> 0"),
+        (lambda: plan_move(0.8, DEFAULT, -T), r"dt.*>= 0"),
+        (lambda: plan(TrajectoryParams(), 0.0), r"dt.*> 0"),
         (lambda: desired_load(TrajectoryParams(), T, 0), r"n_joints.*at least 1"),
         (lambda: compose([plan_move(0.8, DEFAULT, T)], [-1], 3000, T), r"at or after 0 s"),
         (lambda: compose([plan_move(0.8, DEFAULT, T)], [0, 1], 3000, T), r"one per move"),

@@ -83,7 +83,7 @@ SAMPLE_TOPICS: tuple[str, ...] = (MOTOR_TOPIC, LOAD_TOPIC, TORQUE_TOPIC)
 
 #: Keys of the bag's custom data (all values are strings, as rosbag2 requires).
 KEY_TRIAL_ID = "hilc.trial_id"
-KEY_SAMPLE_TIME = "hilc.sample_time"
+KEY_SAMPLE_TIME = "hilc.dt"
 KEY_N_SAMPLES = "hilc.n_samples"
 KEY_JOINT_NAMES = "hilc.joint_names"
 KEY_CLOSED_BY = "hilc.closed_by"
@@ -226,12 +226,12 @@ def bag_path(output_dir: str | Path, trial_id: int) -> Path:
 
 
 def trial_custom_data(
-    trial_id: int, sample_time: float, n_samples: int, joint_names: Sequence[str]
+    trial_id: int, dt: float, n_samples: int, joint_names: Sequence[str]
 ) -> dict[str, str]:
     """The ``hilc.*`` custom data of a trial bag."""
     return {
         KEY_TRIAL_ID: str(trial_id),
-        KEY_SAMPLE_TIME: repr(float(sample_time)),
+        KEY_SAMPLE_TIME: repr(float(dt)),
         KEY_N_SAMPLES: str(n_samples),
         KEY_JOINT_NAMES: json.dumps(list(joint_names)),
     }
@@ -313,7 +313,7 @@ def write_trial(
     path: str | Path,
     data: TrialData,
     feedforward: Feedforward,
-    sample_time: float,
+    dt: float,
     joint_names: Sequence[str],
     *,
     true_motor: NDArray[np.float64] | None = None,
@@ -334,7 +334,7 @@ def write_trial(
         id written to the custom data.
     feedforward
         The arrays in use (written once as ``/hilc/next_trial`` at t = 0).
-    sample_time
+    dt
         T [s].
     joint_names
         One name per joint.
@@ -370,7 +370,7 @@ def write_trial(
             f"{motor.shape}, {load.shape}, {torque.shape}"
         )
     n = motor.shape[1]
-    period_ns = messages.sample_period_ns(sample_time)
+    period_ns = messages.sample_period_ns(dt)
     build: dict[str, Callable[[int], bytes]] = {
         MOTOR_TOPIC: lambda k: encoder_cdr(k, motor[:, k], joint_names, period_ns),
         LOAD_TOPIC: lambda k: encoder_cdr(k, load[:, k], joint_names, period_ns),
@@ -390,7 +390,7 @@ def write_trial(
         path,
         custom_data
         if custom_data is not None
-        else trial_custom_data(data.trial_id, sample_time, n, joint_names),
+        else trial_custom_data(data.trial_id, dt, n, joint_names),
         wanted,
     )
     try:
@@ -531,7 +531,7 @@ class _Signal:
             raise BagError(
                 f"{self.path}: {self.topic} has sample {k}, outside the trial's 0..{n - 1}: "
                 f"the bag holds a trial of another length (n_samples = {n} expected; "
-                "check trajectory.duration and sample_time)"
+                "check trajectory.duration and dt)"
             )
         column = np.asarray(values, dtype=float)
         if column.size != self.values.shape[0]:
@@ -599,19 +599,15 @@ def _custom_data(path: Path, info: Mapping[str, Any]) -> dict[str, str]:
     return {str(k): str(v) for k, v in custom.items()}
 
 
-def _check_custom(
-    path: Path, custom: Mapping[str, str], n_samples: int, sample_time: float
-) -> None:
+def _check_custom(path: Path, custom: Mapping[str, str], n_samples: int, dt: float) -> None:
     """Refuse a bag whose recorded sample time or length differs from the caller's."""
     if KEY_SAMPLE_TIME in custom:
         try:
             recorded = float(custom[KEY_SAMPLE_TIME])
         except ValueError:
             raise BagError(f"{path}: custom data {KEY_SAMPLE_TIME} is not a number") from None
-        if not math.isclose(recorded, sample_time, rel_tol=1e-12, abs_tol=0.0):
-            raise BagError(
-                f"{path}: recorded with sample time {recorded} s, expected {sample_time} s"
-            )
+        if not math.isclose(recorded, dt, rel_tol=1e-12, abs_tol=0.0):
+            raise BagError(f"{path}: recorded with sample time {recorded} s, expected {dt} s")
     if KEY_N_SAMPLES in custom and custom[KEY_N_SAMPLES] != str(n_samples):
         raise BagError(
             f"{path}: recorded a trial of {custom[KEY_N_SAMPLES]} samples, expected "
@@ -645,7 +641,7 @@ def read_trial(
     path: str | Path,
     n_joints: int,
     n_samples: int,
-    sample_time: float,
+    dt: float,
     *,
     expected_trial_id: int | None = None,
     allow_missing: bool = False,
@@ -656,7 +652,7 @@ def read_trial(
     ----------
     path
         The bag directory.
-    n_joints, n_samples, sample_time
+    n_joints, n_samples, dt
         What the trial must have (``CommonParams``).
     expected_trial_id
         If given, a bag of another trial is an error.
@@ -680,8 +676,8 @@ def read_trial(
     """
     path = Path(path)
     custom = _custom_data(path, read_metadata(path))
-    _check_custom(path, custom, n_samples, sample_time)
-    period_ns = messages.sample_period_ns(sample_time)
+    _check_custom(path, custom, n_samples, dt)
+    period_ns = messages.sample_period_ns(dt)
     signals = {
         MOTOR_TOPIC: _Signal(path, MOTOR_TOPIC, n_joints, n_samples),
         LOAD_TOPIC: _Signal(path, LOAD_TOPIC, n_joints, n_samples),

@@ -135,8 +135,8 @@ class ControllerNode(Node):
         self.n_joints = c.n_joints
         self.n_samples = c.n_samples
         self.joint_names = list(c.joint_names)
-        self.period_ns = sample_period_ns(c.sample_time)
-        self.controller = FeedbackController.from_params(c.feedback, c.sample_time)
+        self.period_ns = sample_period_ns(c.dt)
+        self.controller = FeedbackController.from_params(c.feedback, c.dt)
         self.realtime = self.params.mode == "realtime"
         self.log = self.get_logger()
 
@@ -218,7 +218,7 @@ class ControllerNode(Node):
             duration = self.params.realtime_duration
             # Trigger "sample" ticks once per sample, and samples can come in bursts.
             per_period = 1 if self.params.realtime_trigger == "timer" else 2
-            size = math.ceil(per_period * duration / c.sample_time) + 16
+            size = math.ceil(per_period * duration / c.dt) + 16
             self._tick_at = np.zeros(size if duration > 0 else TICK_RING)
         else:
             self._tick_at = np.zeros(0)
@@ -227,7 +227,7 @@ class ControllerNode(Node):
             self.create_timer(max(self.params.watchdog_timeout / 4.0, 1e-3), self._watchdog)
         self.log.info(
             f"controller ready: mode {self.params.mode}, {self.n_joints} joint(s), "
-            f"{self.n_samples} samples per trial, T = {c.sample_time} s, torque limit "
+            f"{self.n_samples} samples per trial, T = {c.dt} s, torque limit "
             f"{self._limit.tolist()} N m, watchdog {self.params.watchdog_timeout} s"
         )
 
@@ -418,7 +418,7 @@ class ControllerNode(Node):
         context
             The rclpy context (the loop stops at shutdown).
         """
-        period = self.common.sample_time
+        period = self.common.dt
         duration = self.params.realtime_duration
         timeout = self.params.watchdog_timeout
         publish = self._publish_torque

@@ -31,15 +31,16 @@ from typing import Any
 
 import numpy as np
 import yaml
-from hilc_core.config import ConfigError, from_params, load_node_params, param, read_yaml, to_params
-from hilc_core.convergence import plot_fig6, uncertainty_analysis
+from hilc_core.config import ConfigError, ParameterFile, from_params, param, to_params
+from hilc_core.convergence import uncertainty_analysis
 from hilc_core.ilc import ILCParams, TrialData, initial_state, make_learner, update
+from hilc_core.metrics import TrialMetrics, trial_metrics
 from hilc_core.models import perturbed, sign_corners
 from hilc_core.params import DYNAMIC_PARAMETERS, CommonParams, ModelParams
 from hilc_core.ros_env import configure_ros_network
 from hilc_core.runner import run_setting
 from hilc_core.trajectory import plan
-from joint_sim.params import SimParams, load_config
+from joint_sim.params import SimParams
 from joint_sim.plant import JointSimulator
 
 from . import report
@@ -126,24 +127,6 @@ def case_config(base: Mapping[str, Any], nominal: ModelParams, setting: str, pat
     return path
 
 
-@dataclass(frozen=True)
-class TrialMetrics:
-    """The figures of one trial, measured from its bag (joint 0 and all joints)."""
-
-    trial_id: int
-    load_rms: float
-    load_max: float
-    true_load_rms: float
-    true_load_max: float
-    ep_rms: float
-    gamma_u: float
-    gamma_r: float
-
-    def as_dict(self) -> dict[str, float | int]:
-        """JSON-ready."""
-        return dataclasses.asdict(self)
-
-
 def analyse_trials(
     trials: Sequence[tuple[TrialData, np.ndarray | None]],
     common: CommonParams,
@@ -167,24 +150,12 @@ def analyse_trials(
     first = last = np.zeros(n)
     for data, true_load in trials:
         _, state, diag = update(data, state, learner)
-        true_error = learner.q_ld[:, :n] - true_load if true_load is not None else diag.load_error
-        out.append(
-            TrialMetrics(
-                trial_id=data.trial_id,
-                load_rms=float(np.sqrt(np.mean(diag.load_error**2))),
-                load_max=float(np.max(np.abs(diag.load_error))),
-                true_load_rms=float(np.sqrt(np.mean(true_error**2))),
-                true_load_max=float(np.max(np.abs(true_error))),
-                ep_rms=float(np.sqrt(np.mean(diag.e_p**2))),
-                gamma_u=float(diag.gamma_u[0]),
-                gamma_r=float(diag.gamma_r[0]),
-            )
-        )
+        out.append(trial_metrics(diag, learner, true_load))
         e_p.append(diag.e_p[0])
         if data.trial_id == 0:
             first = diag.load_error[0]
         last = diag.load_error[0]
-    t = np.arange(n) * common.sample_time
+    t = np.arange(n) * common.dt
     series = SettingSeries(t, first, last, np.array(e_p) if learner.setting.torque else None)
     return out, series
 
@@ -222,9 +193,7 @@ def _read_bags(
 
     out = []
     for i, path in enumerate(bags):
-        rec = read_trial(
-            path, common.n_joints, common.n_samples, common.sample_time, expected_trial_id=i
-        )
+        rec = read_trial(path, common.n_joints, common.n_samples, common.dt, expected_trial_id=i)
         out.append((rec.data, rec.true_load))
     return out
 
@@ -256,14 +225,16 @@ def _sweep_one(
     args: tuple[Mapping[str, Any], str, dict[str, float], int],
 ) -> tuple[str, dict[str, float], float]:
     config_path, setting, direction, iterations = args
-    common, sim = load_config(config_path["path"])
-    error = experiment_params(read_yaml(config_path["path"]), config_path["path"]).model_error
+    common, sim = ParameterFile.read(config_path["path"]).node_config("joint_sim", SimParams)
+    error = experiment_params(
+        ParameterFile.read(config_path["path"]).to_mapping(), config_path["path"]
+    ).model_error
     nominal = perturbed(sim.plant, error.magnitude, direction)
     learner = make_learner(common, from_params(ILCParams, {"setting": setting}), model=nominal)
     result = run_setting(
         JointSimulator(common, sim), learner, common.feedback, iterations, seed=sim.seed
     )
-    return setting, direction, float(result.metrics[-1].load_rms[0])
+    return setting, direction, max(result.metrics[-1].load_rms)
 
 
 def run_sweep(
@@ -290,16 +261,16 @@ def run_experiment(
 ) -> dict[str, Any]:
     """Run the experiment and write the report; returns results.json's content."""
     start = time.monotonic()
-    base = read_yaml(config)
-    common, sim = load_config(config)
+    base = ParameterFile.read(config).to_mapping()
+    common, sim = ParameterFile.read(config).node_config("joint_sim", SimParams)
     exp = experiment_params(base, str(config))
     iterations = exp.iterations if iterations is None else iterations
-    ilc_base = from_params(ILCParams, load_node_params(config, "learner").get("ilc", {}))
+    ilc_base = from_params(ILCParams, ParameterFile.read(config).node("learner").get("ilc", {}))
     floor = Floor(2 * np.pi / sim.encoders.load_counts_per_rev[0])
     out.mkdir(parents=True, exist_ok=True)
     runs = out / "runs"
     results: dict[str, Any] = {
-        "schema": "hilc.results/1",
+        "schema": "hilc.results/2",
         "config": {"path": str(config), "parameters": base},
         "iterations": iterations,
         "quantization_floor": {"count": floor.count, "rms": floor.rms, "max": floor.max},
@@ -331,16 +302,17 @@ def run_experiment(
             case_data["settings"][setting] = {
                 "name": report.NAMES.get(setting, setting),
                 "run_dir": str(cfg.parent),
-                "iterations": [m.as_dict() for m in metrics],
+                "iterations": [m.to_dict() for m in metrics],
             }
             all_series[case.key][setting] = series
             initial = initial or metrics[0]
             say(
-                f"    final: RMS {metrics[-1].load_rms:.2e} rad, "
-                f"max {metrics[-1].load_max:.2e} rad (initial RMS {metrics[0].load_rms:.2e})"
+                f"    final: RMS {max(metrics[-1].load_rms):.2e} rad, "
+                f"max {max(metrics[-1].load_max):.2e} rad "
+                f"(initial RMS {max(metrics[0].load_rms):.2e}; worst joint)"
             )
         assert initial is not None
-        case_data["initial"] = initial.as_dict()
+        case_data["initial"] = initial.to_dict()
         results["cases"][case.key] = case_data
 
     if sweep:
@@ -377,7 +349,7 @@ def _write_report(
     floor: Floor,
     analyses: Mapping[str, Any],
 ) -> None:
-    traj = plan(common.trajectory, common.sample_time)
+    traj = plan(common.trajectory, common.dt)
     report.plot_trajectory(
         traj.t, traj.position, traj.velocity, traj.acceleration, out / "fig4_trajectory.png"
     )
@@ -387,7 +359,7 @@ def _write_report(
         )
         report.plot_model_following(s, case, out / f"model_following_{case}.png")
     report.plot_metrics(results, floor, out / "metrics_per_iteration.png")
-    plot_fig6(analyses, path=out / "fig6_beta.png")
+    report.plot_fig6(analyses, path=out / "fig6_beta.png")
     if "sweep" in results:
         report.plot_sweep(
             {k: [r["final_load_rms"] for r in v] for k, v in results["sweep"].items()},

@@ -42,15 +42,14 @@ from hilc_core.ilc import (
     parse_setting,
     update,
 )
-from hilc_core.params import CommonParams, split_node_params
-from hilc_core.runner import TrialRecord, metrics
+from hilc_core.metrics import TrialMetrics, trial_metrics
+from hilc_core.params import CommonParams, node_config
 
 from .bag import BagError, RecordedTrial, read_trial
 from .learner_state import (
     DEFAULT_METRICS_FILE,
     StateError,
     StateLock,
-    TrialMetrics,
     append_metrics,
     config_hash,
     load_state,
@@ -77,7 +76,7 @@ def split_params(
     Parameters
     ----------
     params
-        Nested or dotted mapping, as :func:`hilc_core.config.load_node_params` gives it.
+        Nested or dotted mapping, as :meth:`hilc_core.config.ParameterFile.node` gives it.
     where
         Prefix of the learner's parameters in error messages.
 
@@ -86,7 +85,7 @@ def split_params(
     ConfigError
         Naming the parameter, what was expected and what was given.
     """
-    return split_node_params(params, LearnerParams, where)
+    return node_config(params, LearnerParams, where)
 
 
 @dataclass(frozen=True)
@@ -170,27 +169,16 @@ def learn_step(
             )
     ff, new_state, diag = update(recorded.data, state, learner)
     missing, duplicated = _alignment_counts(recorded)
-    # Ground truth may lack samples (nothing learns from it); its figures then mean nothing.
-    if recorded.true_load is not None and np.isfinite(recorded.true_load).all():
-        m = metrics(TrialRecord(recorded.data, recorded.true_load, ran), diag, learner)
-        true_rms: list[float] | None = m.true_load_rms.tolist()
-        true_max: list[float] | None = m.true_load_max.tolist()
-    else:
-        true_rms = true_max = None
-    trial_metrics = TrialMetrics(
-        trial_id=recorded.trial_id,
-        bag=bag,
-        load_rms=diag.load_rms.tolist(),
-        load_max=diag.load_max.tolist(),
-        true_load_rms=true_rms,
-        true_load_max=true_max,
-        ep_rms=diag.ep_rms.tolist(),
-        gamma_u=diag.gamma_u.tolist(),
-        gamma_r=diag.gamma_r.tolist(),
-        missing_samples=missing,
-        duplicated_samples=duplicated,
+    # Ground truth may lack samples (nothing learns from it): trial_metrics then gives no
+    # true figures.
+    measured = trial_metrics(
+        diag,
+        learner,
+        recorded.true_load,
+        counts={"missing_samples": missing, "duplicated_samples": duplicated},
+        source=bag,
     )
-    return LearnStep(ff, new_state, diag, trial_metrics)
+    return LearnStep(ff, new_state, diag, measured)
 
 
 def _bag_key(path: str | Path) -> str:
@@ -298,7 +286,7 @@ class LearnerSession:
             Path(bag),
             c.n_joints,
             c.n_samples,
-            c.sample_time,
+            c.dt,
             expected_trial_id=self.state.next_trial_id,
         )
 

@@ -27,13 +27,12 @@ fsynced after the state is committed. A crash between the two would lose the lin
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import fcntl
 import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -42,6 +41,7 @@ from typing import IO, Any
 import numpy as np
 from hilc_core.config import ConfigError, to_params
 from hilc_core.ilc import ILCParams, LearnerState
+from hilc_core.metrics import TrialMetrics
 from hilc_core.params import CommonParams
 
 #: Version of the state files; bumped on any incompatible change of their content.
@@ -69,70 +69,6 @@ def config_hash(common: CommonParams, ilc: ILCParams) -> str:
     payload = {"format": STATE_FORMAT, "common": to_params(common), "ilc": to_params(ilc)}
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-@dataclass(frozen=True)
-class TrialMetrics:
-    """The figures of one trial and of the update that followed it (one JSON line).
-
-    Per-joint values are lists with one entry per joint.
-
-    Attributes
-    ----------
-    trial_id
-        The trial.
-    bag
-        The bag the trial was read from.
-    load_rms, load_max
-        Load error ``q_ld - q_l`` measured by the load encoder: RMS and max abs [rad].
-    true_load_rms, true_load_max
-        The same for the true load angle, when the bag holds the ground truth, else None.
-    ep_rms
-        RMS of the model-following error e_p (eq. 21) [rad].
-    gamma_u, gamma_r
-        The gains of the update after this trial (eqs. 32-33).
-    missing_samples, duplicated_samples
-        Missing and duplicated samples the bag reader found (0 and 0 for a clean bag).
-    """
-
-    trial_id: int
-    bag: str
-    load_rms: list[float]
-    load_max: list[float]
-    true_load_rms: list[float] | None
-    true_load_max: list[float] | None
-    ep_rms: list[float]
-    gamma_u: list[float]
-    gamma_r: list[float]
-    missing_samples: int = 0
-    duplicated_samples: int = 0
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON types; floats survive a round trip exactly (``repr`` is exact)."""
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> TrialMetrics:
-        """Inverse of :meth:`to_dict` (unknown keys, e.g. added by a run summary, ignored)."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in data.items() if k in names})
-
-    def line(self) -> str:
-        """One human-readable line: the trial's load error and gains."""
-
-        def fmt(values: Sequence[float] | None, unit: str = "") -> str:
-            if values is None:
-                return "n/a"
-            return "/".join(f"{v:.4g}" for v in values) + unit
-
-        truth = ""
-        if self.true_load_rms is not None:
-            truth = f", true RMS {fmt(self.true_load_rms, ' rad')}"
-        return (
-            f"trial {self.trial_id}: load RMS {fmt(self.load_rms, ' rad')}, "
-            f"max {fmt(self.load_max, ' rad')}{truth}, e_p RMS {fmt(self.ep_rms, ' rad')}, "
-            f"gamma_u {fmt(self.gamma_u)}, gamma_r {fmt(self.gamma_r)}"
-        )
 
 
 @dataclass(frozen=True)

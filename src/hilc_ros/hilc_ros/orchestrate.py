@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import copy
 import json
 import os
 import signal
@@ -40,12 +39,13 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from hilc_core.config import ConfigError, node_params, read_yaml
+from hilc_core.config import ConfigError, ParameterFile
 from hilc_core.ilc import parse_setting
+from hilc_core.metrics import TrialMetrics
 from hilc_core.ros_env import configure_ros_network
 
 from .learner_node import split_params
-from .learner_state import DEFAULT_METRICS_FILE, TrialMetrics, read_metrics
+from .learner_state import DEFAULT_METRICS_FILE, read_metrics
 
 #: The nodes of the graph, in the order they are started.
 NODES = ("joint_sim", "controller", "recorder", "learner")
@@ -158,7 +158,7 @@ def effective_params(
     if mode not in MODES:
         raise ConfigError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
     key = parse_setting(setting).key
-    data = copy.deepcopy(read_yaml(config))
+    data = ParameterFile.read(config).to_mapping()
     for section, values in (overrides or {}).items():
         target = data.setdefault(section, {}).setdefault("ros__parameters", {})
         if target is None:
@@ -180,7 +180,7 @@ def effective_params(
         if section_data.get("ros__parameters") is None:
             section_data["ros__parameters"] = {}
         _merge(section_data["ros__parameters"], values)
-    split_params(node_params(data, "learner", str(config)))
+    split_params(ParameterFile(data, str(config)).node("learner"))
     return data
 
 
@@ -879,7 +879,7 @@ def run_trials(
     started = time.monotonic()
     error: str | None = None
     exit_codes: dict[str, int] = {}
-    common, _learner = split_params(node_params(params, "learner", str(params_file)))
+    common, _learner = split_params(ParameterFile(params, str(params_file)).node("learner"))
     orchestrator = Orchestrator(run_dir, timeout_s, n_samples=common.n_samples)
     try:
         with orchestrator:

@@ -156,7 +156,7 @@ class RecorderNode(Node):
         self.params: RecorderParams = declare_config(self, RecorderParams, prefix="")
         c = self.common
         self.n_samples = c.n_samples
-        self.period_ns = sample_period_ns(c.sample_time)
+        self.period_ns = sample_period_ns(c.dt)
         self.output_dir = Path(self.params.output_dir).resolve()
         self.log = self.get_logger()
         self._bag: _OpenBag | None = None
@@ -237,7 +237,7 @@ class RecorderNode(Node):
             return False, f"refused: {path} exists already (a bag is never overwritten)"
         qos = {topic: self._offered(topic) for topic in self.topics}
         custom = bag.trial_custom_data(
-            ff.trial_id, self.common.sample_time, self.n_samples, self.common.joint_names
+            ff.trial_id, self.common.dt, self.n_samples, self.common.joint_names
         )
         try:
             writer = bag.TrialBagWriter(path, custom, self.topics, qos)

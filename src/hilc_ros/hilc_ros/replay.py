@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from hilc_core.config import ConfigError, load_node_params
+from hilc_core.config import ConfigError, ParameterFile
 from hilc_core.ros_env import configure_ros_network
 
 EXIT_BAD_BAG = 1
@@ -101,7 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from .learner_node import NODE_NAME, LearnerSession, split_params
 
     try:
-        params = load_node_params(args.config, NODE_NAME)
+        params = ParameterFile.read(args.config).node(NODE_NAME)
         for text in args.overrides:
             set_dotted(params, *parse_override(text))
         if args.state_dir is not None:

@@ -13,16 +13,17 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import matplotlib
 
 matplotlib.use("Agg")  # no display: the report is files
 import matplotlib.pyplot as plt
 import numpy as np
-from numpy.typing import NDArray
-
-FloatArray = NDArray[np.float64]
+from hilc_core.convergence import BetaCurves, UncertaintyResult
+from hilc_core.ilc import Variant
+from hilc_core.types import FloatArray
+from matplotlib.figure import Figure
 
 #: The paper's results after 10 iterations, measured from its figures (SCENARIO.md) [rad]:
 #: case -> setting -> (max, RMS). These are the paper's numbers, shown beside ours.
@@ -88,6 +89,11 @@ class SettingSeries:
     load_error_first: FloatArray
     load_error_last: FloatArray
     e_p: FloatArray | None
+
+
+def worst(per_joint: Sequence[float]) -> float:
+    """The worst joint's value of a per-joint figure (the report's tables and plots)."""
+    return max(per_joint)
 
 
 def _save(fig: Any, path: Path) -> Path:
@@ -170,7 +176,7 @@ def plot_metrics(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
             for row, field in enumerate(("load_rms", "load_max")):
                 axes[row][col].semilogy(
                     its,
-                    [m[field] for m in run["iterations"]],
+                    [worst(m[field]) for m in run["iterations"]],
                     "o-",
                     ms=3,
                     label=NAMES.get(key, key),
@@ -219,10 +225,10 @@ def results_table(results: Mapping[str, Any], floor: Floor) -> str:
     ]
     for case, case_data in results["cases"].items():
         initial = case_data["initial"]
-        rows = [("none", initial["load_max"], initial["load_rms"])]
+        rows = [("none", worst(initial["load_max"]), worst(initial["load_rms"]))]
         for key, run in case_data["settings"].items():
             last = run["iterations"][-1]
-            rows.append((key, last["load_max"], last["load_rms"]))
+            rows.append((key, worst(last["load_max"]), worst(last["load_rms"])))
         for key, mx, rms in rows:
             p_max, p_rms = PAPER.get(case, {}).get(key, (math.nan, math.nan))
             goal = goal_met(case, key, mx, rms, floor)
@@ -254,7 +260,7 @@ def goal_met(case: str, key: str, load_max: float, load_rms: float, floor: Floor
 def ranking(results: Mapping[str, Any], case: str) -> list[str]:
     """Settings of a case ordered by final RMS load error, best first."""
     runs = results["cases"][case]["settings"]
-    return sorted(runs, key=lambda k: runs[k]["iterations"][-1]["load_rms"])
+    return sorted(runs, key=lambda k: worst(runs[k]["iterations"][-1]["load_rms"]))
 
 
 def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
@@ -330,3 +336,111 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
     ]
     path.write_text("\n".join(lines))
     return path
+
+
+def _db(x: FloatArray, floor_db: float) -> FloatArray:
+    """``20 log10 |x|`` [dB], clipped below at ``floor_db`` (exact zeros included)."""
+    mag = np.maximum(np.abs(np.asarray(x, dtype=float)), 10.0 ** (floor_db / 20.0))
+    return np.asarray(20.0 * np.log10(mag), dtype=float)
+
+
+FrequencyUnit = Literal["rad/s", "Hz"]
+
+
+def plot_fig6(
+    results: Mapping[Variant, UncertaintyResult],
+    highlight: Sequence[tuple[str, BetaCurves]] = (),
+    q: FloatArray | None = None,
+    units: FrequencyUnit = "rad/s",
+    floor_db: float = -300.0,
+    path: str | Path | None = None,
+    dpi: float = 120.0,
+) -> Figure:
+    """The analogue of Fig. 6: ``|beta_r|`` and ``|beta_u|`` [dB] over frequency.
+
+    One row per variant (``P̂u = P̂lu``: load-side model; ``P̂mu``: motor-side model),
+    columns ``beta_r`` (eq. 20) and ``beta_u`` (eq. 27). Each panel shows the band
+    between the best and the worst sample of the uncertainty grid, the worst-case
+    envelope, the 0 dB line (Theorem 1's bound) and, for ``beta_r``, the worst case of
+    the approximation eq. 31. The curve of the nominal plant itself (true = nominal) is
+    identically zero (``-inf`` dB: the learning filter inverts it exactly) and so is
+    not drawn; ``highlight`` adds the curves of chosen true plants instead (e.g. the
+    15 % case), and ``q`` the Q filter's magnitude (the rate of an ILC that does not
+    learn, ``L = 0``) for reference.
+
+    Parameters
+    ----------
+    results
+        Variant -> grid result (:func:`uncertainty_analysis`), on common frequencies.
+    highlight
+        ``(label, curves)`` pairs, drawn on the row of ``curves.variant``.
+    q
+        ``Q(e^jwT)`` at the results' frequencies, or None.
+    units
+        Frequency axis: ``"rad/s"`` (as the paper) or ``"Hz"``; log scale either way.
+    floor_db
+        Values below this [dB] are drawn at it.
+    path
+        If given, the figure is saved there (PNG by the suffix).
+    dpi
+        Resolution of the saved file [dots per inch].
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure (Agg canvas, no display needed).
+    """
+    variants = list(results)
+    fig = Figure(figsize=(11.0, 3.6 * max(len(variants), 1)))
+    axes = fig.subplots(max(len(variants), 1), 2, squeeze=False)
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.08, top=0.95, wspace=0.2, hspace=0.35)
+    scale = 2.0 * np.pi if units == "rad/s" else 1.0
+    names = {"L": "load-side model P̂lu", "M": "motor-side model P̂mu"}
+    for row, variant in enumerate(variants):
+        res = results[variant]
+        x = res.freq_hz * scale
+        panels = (
+            ("reference ILC: |beta_r| (eq. 20)", res.best_beta_r, res.beta_r),
+            ("torque ILC: |beta_u| (eq. 27)", res.best_beta_u, res.beta_u),
+        )
+        for col, (title, best, worst) in enumerate(panels):
+            ax = axes[row][col]
+            label = f"+-{100 * res.magnitude:g} % grid ({res.n_samples} plants)"
+            ax.fill_between(
+                x,
+                _db(best, floor_db),
+                _db(worst, floor_db),
+                color="C0",
+                alpha=0.25,
+                label=f"{label}: band",
+            )
+            ax.semilogx(x, _db(worst, floor_db), color="C0", lw=1.5, label="worst case")
+            if col == 0:
+                ax.semilogx(
+                    x,
+                    _db(res.beta_r_approx, floor_db),
+                    color="C2",
+                    ls="--",
+                    lw=1.0,
+                    label="worst case of eq. 31",
+                )
+            for k, (text, curve) in enumerate(h for h in highlight if h[1].variant == variant):
+                values = curve.beta_r if col == 0 else curve.beta_u
+                ax.semilogx(
+                    curve.freq_hz * scale,
+                    _db(values, floor_db),
+                    color=f"C{3 + k}",
+                    lw=1.0,
+                    label=text,
+                )
+            if q is not None:
+                ax.semilogx(x, _db(q, floor_db), color="0.5", ls=":", lw=1.0, label="|Q|")
+            ax.axhline(0.0, color="k", lw=0.8, label="0 dB")
+            ax.set_title(f"{title}, {names[variant]}", fontsize=9)
+            ax.set_xlabel(f"frequency [{units}]")
+            ax.set_ylabel("magnitude [dB]")
+            ax.grid(True, which="major", alpha=0.3)
+            ax.legend(fontsize=7, loc="lower left")
+    if path is not None:
+        fig.savefig(Path(path), dpi=dpi)
+    return fig

@@ -7,7 +7,6 @@ shared by every test module of the session.
 
 from __future__ import annotations
 
-import copy
 import os
 import shutil
 import time
@@ -17,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from hilc_core.config import read_yaml
+from hilc_core.config import ParameterFile
 from hilc_core.ros_env import configure_ros_network
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -45,7 +44,7 @@ def short_config(directory: Path, learner: dict[str, Any] | None = None) -> Path
     learner
         Extra ``learner`` parameters (nested), e.g. ``{"ilc": {"q_order": 0}}``.
     """
-    data = copy.deepcopy(read_yaml(CONFIG))
+    data = ParameterFile.read(CONFIG).to_mapping()
     common = data["/**"]["ros__parameters"]
     common["trajectory"].update({"duration": 0.6, "move_starts": [0.05], "move_distances": [0.1]})
     sim = data.setdefault("joint_sim", {}).setdefault("ros__parameters", {})
@@ -245,5 +244,5 @@ def dir_snapshot(directory: Path) -> dict[str, bytes]:
 
 
 def metrics_values(records: Iterable[Any]) -> list[dict[str, Any]]:
-    """The numeric content of metrics records (``bag`` dropped: paths differ by design)."""
-    return [{k: v for k, v in r.to_dict().items() if k != "bag"} for r in records]
+    """The numeric content of metrics records (``source`` dropped: paths differ by design)."""
+    return [{k: v for k, v in r.to_dict().items() if k != "source"} for r in records]

@@ -6,7 +6,6 @@ Loaded by file path (pytest's importlib mode does not put the test directory on
 
 from __future__ import annotations
 
-import copy
 import os
 import signal
 import subprocess
@@ -17,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from hilc_core.config import read_yaml
+from hilc_core.config import ParameterFile
 from hilc_core.ros_env import configure_ros_network
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -35,7 +34,7 @@ def short_params(directory: Path, sections: dict[str, dict[str, Any]]) -> Path:
 
     One +0.1 rad move at 0.05 s; ``sections`` maps a node name to its ``ros__parameters``.
     """
-    data = copy.deepcopy(read_yaml(CONFIG))
+    data = ParameterFile.read(CONFIG).to_mapping()
     common = data["/**"]["ros__parameters"]
     common["trajectory"].update(
         {"duration": DURATION, "move_starts": [0.05], "move_distances": [0.1]}

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hilc_core.config import from_params, load_node_params
+from hilc_core.config import ParameterFile, from_params
 from hilc_core.controller import FeedbackController
 from hilc_core.ilc import Feedforward
 from hilc_core.params import CommonParams
@@ -43,7 +43,7 @@ WATCHDOG = 0.3
 
 def offline_torques(common: CommonParams, ff: Feedforward, motor: np.ndarray) -> np.ndarray:
     """hilc_core's controller over one trial, as hilc_core.runner.run_trial applies it."""
-    c = FeedbackController.from_params(common.feedback, common.sample_time)
+    c = FeedbackController.from_params(common.feedback, common.dt)
     c.reset()
     u = np.empty_like(motor)
     for k in range(motor.shape[1]):
@@ -80,7 +80,7 @@ class Rig:
 
         self.h = h
         self.common = common
-        self.period_ns = sample_period_ns(common.sample_time)
+        self.period_ns = sample_period_ns(common.dt)
         node = h.node
         self.motor_pub = node.create_publisher(JointState, prefix + MOTOR, H.qos())
         self.next_pub = node.create_publisher(
@@ -183,7 +183,9 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Rig, Any]]:
     """A lockstep controller process and the test node talking to it."""
     d = tmp_path_factory.mktemp("controller")
     params = H.short_params(d, {"controller": {"mode": "lockstep", "watchdog_timeout": WATCHDOG}})
-    common = from_params(CommonParams, load_node_params(params, "controller"), allow_unknown=True)
+    common = from_params(
+        CommonParams, ParameterFile.read(params).node("controller"), allow_unknown=True
+    )
     proc = H.NodeProcess("controller", ["--ros-args", "--params-file", str(params)], d / "log")
     h = H.TestNode("controller_test")
     try:
@@ -338,7 +340,9 @@ def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str) -> N
     from hilc_ros.messages import pack_feedforward
 
     params = H.short_params(tmp_path, {})
-    common = from_params(CommonParams, load_node_params(params, "controller"), allow_unknown=True)
+    common = from_params(
+        CommonParams, ParameterFile.read(params).node("controller"), allow_unknown=True
+    )
     remaps = [
         arg
         for topic in (MOTOR, NEXT_TRIAL, TORQUE, DIAGNOSTICS)

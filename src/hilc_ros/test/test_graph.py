@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hilc_core.config import load_node_params
+from hilc_core.config import ParameterFile
 from hilc_core.ilc import make_learner
 from hilc_core.runner import run_setting
 from hilc_ros.learner_state import arrays_file, read_metrics
@@ -68,11 +68,11 @@ def test_lockstep_graph_equals_offline_runner(shared: S.SharedRun) -> None:
     """Per-iteration metrics of the node graph = run_setting on the same configuration."""
     from hilc_ros.bag import read_trial
     from hilc_ros.learner_node import split_params
-    from joint_sim.params import load_config
+    from joint_sim.params import SimParams
     from joint_sim.plant import JointSimulator
 
-    common, sim = load_config(shared.config)
-    _common, params = split_params(load_node_params(shared.config, "learner"))
+    common, sim = ParameterFile.read(shared.config).node_config("joint_sim", SimParams)
+    _common, params = split_params(ParameterFile.read(shared.config).node("learner"))
     assert _common == common
     learner = make_learner(common, params.ilc)
     # The node seeds its plant once (in the constructor) and resets it without a seed
@@ -85,9 +85,7 @@ def test_lockstep_graph_equals_offline_runner(shared: S.SharedRun) -> None:
     assert len(graph) == len(offline.metrics)
     for k, (g, o) in enumerate(zip(graph, offline.metrics, strict=True)):
         # first the raw signals, so that a difference is located (trial, signal, sample)
-        rec = read_trial(
-            shared.summary.bags[k], common.n_joints, common.n_samples, common.sample_time
-        )
+        rec = read_trial(shared.summary.bags[k], common.n_joints, common.n_samples, common.dt)
         for name in ("motor", "load", "torque"):
             got, want = getattr(rec.data, name), getattr(offline.records[k].data, name)
             bad = np.flatnonzero(~np.isclose(got, want, rtol=0, atol=1e-12).all(axis=0))

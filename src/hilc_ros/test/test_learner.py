@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hilc_core.config import load_node_params
+from hilc_core.config import ParameterFile
 from hilc_core.controller import FeedbackController
 from hilc_core.ilc import (
     Feedforward,
@@ -32,6 +32,7 @@ from hilc_core.ilc import (
     make_learner,
     update,
 )
+from hilc_core.metrics import TrialMetrics
 from hilc_core.params import CommonParams, TrajectoryParams
 from hilc_core.ros_env import configure_ros_network
 from hilc_core.runner import run_trial
@@ -41,7 +42,6 @@ from hilc_ros.learner_state import (
     STATE_FILE,
     StateError,
     StateLock,
-    TrialMetrics,
     append_metrics,
     arrays_file,
     config_hash,
@@ -78,14 +78,15 @@ def _state(next_id: int, n: int = 5, seed: int = 0, ep1: bool = True) -> Learner
 def _metrics(trial_id: int) -> TrialMetrics:
     return TrialMetrics(
         trial_id=trial_id,
-        bag=f"/bags/trial_{trial_id}",
-        load_rms=[1e-4 / 3, 2e-4],
-        load_max=[3e-4, 4e-4],
+        load_rms=(1e-4 / 3, 2e-4),
+        load_max=(3e-4, 4e-4),
         true_load_rms=None,
         true_load_max=None,
-        ep_rms=[0.1, 0.2],
-        gamma_u=[1.0, 1.0],
-        gamma_r=[0.5, 0.5],
+        ep_rms=(0.1, 0.2),
+        gamma_u=(1.0, 1.0),
+        gamma_r=(0.5, 0.5),
+        counts={"missing_samples": 0, "duplicated_samples": 0},
+        source=f"/bags/trial_{trial_id}",
     )
 
 
@@ -207,14 +208,14 @@ def _session_config(state_dir: Path) -> tuple[CommonParams, LearnerParams]:
 def _run_and_write(session: LearnerSession, plant: JointSimulator, bag: Path, **kw: Any) -> Path:
     """Run the session's awaited trial offline and write its bag as the recorder would."""
     common = session.common
-    controller = FeedbackController.from_params(common.feedback, common.sample_time)
+    controller = FeedbackController.from_params(common.feedback, common.dt)
     ff = session.feedforward()
     record = run_trial(plant, controller, ff)
     return write_trial(
         bag,
         record.data,
         kw.pop("feedforward", ff),
-        common.sample_time,
+        common.dt,
         common.joint_names,
         true_motor=record.true_load,
         true_load=record.true_load,
@@ -232,16 +233,16 @@ def test_session_equals_the_core_update_and_survives_a_restart(tmp_path: Path) -
     try:
         for k in range(2):
             bag = _run_and_write(session, plant, tmp_path / f"trial_{k}")
-            recorded = read_trial(bag, 1, common.n_samples, common.sample_time)
+            recorded = read_trial(bag, 1, common.n_samples, common.dt)
             ff, state, diag = update(recorded.data, state, learner)
             step = session.process(bag)
             np.testing.assert_array_equal(step.state.r_q, state.r_q)
             np.testing.assert_array_equal(step.state.tau_nl, state.tau_nl)
             np.testing.assert_array_equal(step.feedforward.torque, ff.torque)
-            assert step.metrics.load_rms == diag.load_rms.tolist()
-            assert step.metrics.missing_samples == step.metrics.duplicated_samples == 0
+            assert step.metrics.load_rms == tuple(diag.load_rms.tolist())
+            assert step.metrics.counts == {"missing_samples": 0, "duplicated_samples": 0}
             true_error = learner.q_ld[:, : common.n_samples] - recorded.true_load
-            assert step.metrics.true_load_max == np.max(np.abs(true_error), axis=-1).tolist()
+            assert step.metrics.true_load_max == tuple(np.max(np.abs(true_error), axis=-1).tolist())
         with pytest.raises(StateError, match="in use by another process"):
             LearnerSession(common, params)
     finally:
@@ -300,7 +301,7 @@ EXPECTED_ERROR = {
 
 def _learner_config(shared: S.SharedRun) -> tuple[CommonParams, ILCParams]:
 
-    common, params = split_params(load_node_params(shared.config, "learner"))
+    common, params = split_params(ParameterFile.read(shared.config).node("learner"))
     return common, params.ilc
 
 
@@ -341,7 +342,7 @@ def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
         assert published.trial_id == 1
         common, _ilc = _learner_config(shared)
         ran = read_trial(
-            shared.summary.bags[1], common.n_joints, common.n_samples, common.sample_time
+            shared.summary.bags[1], common.n_joints, common.n_samples, common.dt
         ).feedforward
         np.testing.assert_allclose(
             published.motor_reference, ran.motor_reference, rtol=0, atol=1e-12
@@ -483,7 +484,7 @@ def test_feedforward_of_the_persisted_states_matches_the_bags(shared: S.SharedRu
         else:
             with np.load(state_dir / arrays_file(k)) as data:
                 state = LearnerState(k, data["r_q"], data["tau_nl"], None)
-        ran = read_trial(bag, common.n_joints, common.n_samples, common.sample_time).feedforward
+        ran = read_trial(bag, common.n_joints, common.n_samples, common.dt).feedforward
         mine = feedforward(learner, state)
         assert ran.trial_id == k
         np.testing.assert_array_equal(ran.motor_reference, mine.motor_reference)

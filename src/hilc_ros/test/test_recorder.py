@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from hilc_core.config import from_params, load_node_params
+from hilc_core.config import ParameterFile, from_params
 from hilc_core.ilc import Feedforward
 from hilc_core.params import CommonParams
 
@@ -47,7 +47,7 @@ class Fake:
         from std_srvs.srv import Trigger
 
         self.h, self.common = h, common
-        self.period_ns = sample_period_ns(common.sample_time)
+        self.period_ns = sample_period_ns(common.dt)
         node = h.node
         # Deep publisher histories: the test publishes a whole trial at once, faster than
         # lockstep would, and a reliable KEEP_LAST writer drops what is not yet acked.
@@ -172,7 +172,9 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Fake, Any, P
             }
         },
     )
-    common = from_params(CommonParams, load_node_params(params, "recorder"), allow_unknown=True)
+    common = from_params(
+        CommonParams, ParameterFile.read(params).node("recorder"), allow_unknown=True
+    )
     proc = H.NodeProcess("recorder", ["--ros-args", "--params-file", str(params)], tmp_path / "log")
     h = H.TestNode("recorder_test")
     try:
@@ -249,7 +251,7 @@ def test_records_a_trial_that_reads_back_as_published(rig: tuple[Fake, Any, Path
     }
     custom = meta["custom_data"]
     assert custom["hilc.trial_id"] == "7"
-    assert float(custom["hilc.sample_time"]) == c.sample_time
+    assert float(custom["hilc.dt"]) == c.dt
     assert custom["hilc.closed_by"] == "complete"
 
     # Independent reader: every message decodes to what was published, at sim time.
@@ -277,7 +279,7 @@ def test_records_a_trial_that_reads_back_as_published(rig: tuple[Fake, Any, Path
     assert (t_done, done_msg.data) == ((n - 1) * dt_ns, n)
 
     # ... and read_trial returns the same arrays.
-    rec = read_trial(path, c.n_joints, n, c.sample_time, expected_trial_id=7)
+    rec = read_trial(path, c.n_joints, n, c.dt, expected_trial_id=7)
     for name in ("motor", "load", "torque"):
         np.testing.assert_array_equal(getattr(rec.data, name), trial[name])
     np.testing.assert_array_equal(rec.true_motor, trial["true_motor"])
@@ -314,12 +316,12 @@ def test_timeout_closes_an_incomplete_bag_and_stop_closes_early(
     meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["custom_data"]["hilc.closed_by"] == "timeout"
     with pytest.raises(BagError, match="truncated bag") as err:
-        read_trial(path, c.n_joints, n, c.sample_time)
+        read_trial(path, c.n_joints, n, c.dt)
     assert (
         f"{TORQUE} has {n - 3} of {n} samples (3 missing, first missing sample index 100)"
         in str(err.value)
     )
-    partial = read_trial(path, c.n_joints, n, c.sample_time, allow_missing=True)
+    partial = read_trial(path, c.n_joints, n, c.dt, allow_missing=True)
     assert np.isnan(partial.data.torque[0, 100:103]).all()
     assert partial.alignment[TORQUE].missing == (100, 101, 102)
 

@@ -59,12 +59,12 @@ from collections.abc import Sequence
 from typing import Any
 
 from hilc_core.config import ConfigError, ParamSpec, parameter_specs
-from hilc_core.params import CommonParams
+from hilc_core.params import CommonParams, node_config
 from hilc_core.ros_env import configure_ros_network
 
 from . import node_cdr
 from .node_cdr import ClockTemplate, JointStateTemplate, parse_float64_multiarray
-from .params import NODE_NAME, SimParams, configs_from_params
+from .params import NODE_NAME, SimParams
 from .plant import JointSimulator, Reading
 
 # DDS reads its discovery settings when the rmw context starts: isolate before any import.
@@ -252,8 +252,8 @@ class JointSimNode(Node):
         self.plant = JointSimulator(self.common, self.sim)
         self.n_joints = self.common.n_joints
         self.n_samples = self.common.n_samples
-        self.sample_time = self.common.sample_time
-        self._sample_ns = round(self.sample_time * 1e9)
+        self.dt = self.common.dt
+        self._sample_ns = round(self.dt * 1e9)
         self.realtime = self.sim.mode == "realtime"
         self.stats = _Stats()
         self._lock = threading.Lock()
@@ -267,7 +267,7 @@ class JointSimNode(Node):
         self._zero = [0.0] * self.n_joints
         self._trial_start = time.monotonic()
         speed = self.sim.lockstep_max_speed
-        self._min_period = self.sample_time / speed if speed > 0.0 else 0.0
+        self._min_period = self.dt / speed if speed > 0.0 else 0.0
 
         names = list(self.common.joint_names)
         self._motor_msg = JointState(name=names)
@@ -329,7 +329,7 @@ class JointSimNode(Node):
             self.create_timer(0.1, self._on_watchdog)
         self.get_logger().info(
             f"ready: {self.sim.mode}, {self.n_joints} joint(s) {names}, "
-            f"{self.n_samples} samples per trial at T = {self.sample_time:g} s, "
+            f"{self.n_samples} samples per trial at T = {self.dt:g} s, "
             f"{self.sim.substeps} substeps"
         )
 
@@ -346,7 +346,7 @@ class JointSimNode(Node):
                 f"{', '.join(s.name for s in specs)})"
             )
         values = {spec.name: _plain(self.get_parameter(spec.name).value) for spec in specs}
-        common, sim = configs_from_params(values)
+        common, sim = node_config(values, SimParams, "joint_sim")
         for spec in specs:
             self.set_descriptor(spec.name, _descriptor(spec, final=True))
         return common, sim
@@ -571,7 +571,7 @@ class JointSimNode(Node):
 
     # ------------------------------------------------------------------ realtime loop
     def _realtime_loop(self) -> None:
-        period = self.sample_time
+        period = self.dt
         while not self._stop_event.is_set():
             if not self._start_event.wait(timeout=0.1):
                 continue

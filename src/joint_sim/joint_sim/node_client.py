@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from hilc_core.ros_env import configure_ros_network
+from hilc_core.types import FloatArray
 from numpy.typing import NDArray
 
 configure_ros_network()
@@ -52,7 +53,6 @@ from .node_cdr import (  # noqa: E402
     usable,
 )
 
-FloatArray = NDArray[np.float64]
 #: Period of resending an unanswered ``reset`` [s] (see :meth:`LockstepClient.call`).
 RESEND_RESET_S = 1.0
 # No default QoS-event handlers: fewer waitables, a cheaper executor iteration.
@@ -101,7 +101,7 @@ class LockstepClient(Node):
     ----------
     n_joints
         Number of joints.
-    sample_time
+    dt
         T [s], to turn header stamps into sample indices.
     record
         Also record the load encoder and the ground truth.
@@ -123,7 +123,7 @@ class LockstepClient(Node):
     def __init__(
         self,
         n_joints: int,
-        sample_time: float,
+        dt: float,
         *,
         record: bool = True,
         name: str = "joint_sim_lockstep_client",
@@ -136,7 +136,7 @@ class LockstepClient(Node):
             parameter_overrides=[Parameter("start_type_description_service", value=False)],
         )
         self.n_joints = n_joints
-        self._sample_ns = round(sample_time * 1e9)
+        self._sample_ns = round(dt * 1e9)
         self._law: TorqueLaw = lambda i, motor: [0.0] * n_joints
         self._torque_pub = self.create_publisher(
             Float64MultiArray, TORQUE_TOPIC, QOS, event_callbacks=_NO_EVENTS

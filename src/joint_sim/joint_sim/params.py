@@ -1,8 +1,8 @@
 """Configuration of the joint simulator: the ``joint_sim`` section of a hilc parameter file.
 
 Every field is declared with :func:`hilc_core.config.param`, so the same declaration
-validates a YAML file (:func:`load_config`) and lists the ROS 2 parameters the node
-declares (:func:`hilc_core.config.parameter_specs`).
+validates a YAML file (:meth:`hilc_core.config.ParameterFile.node_config`) and lists the
+ROS 2 parameters the node declares (:func:`hilc_core.config.parameter_specs`).
 
 Per-joint values are lists with one entry per joint name of the ``/**`` section; a list of
 one entry is broadcast to every joint (:meth:`SimParams.for_joints`).
@@ -33,13 +33,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
-from hilc_core.config import ConfigError, load_node_params, param, per_joint
-from hilc_core.params import CommonParams, ModelParams, split_node_params
+from hilc_core.config import ConfigError, param, per_joint
+from hilc_core.params import ModelParams
 
 #: The node name, and the name of its section in a parameter file.
 NODE_NAME = "joint_sim"
@@ -238,47 +236,6 @@ def _broadcast(config: Any, n_joints: int, prefix: str) -> Any:
     return dataclasses.replace(config, **changes)
 
 
-def configs_from_params(params: Mapping[str, Any]) -> tuple[CommonParams, SimParams]:
-    """Validate the merged parameters of the ``joint_sim`` node.
-
-    Parameters
-    ----------
-    params
-        Nested or dotted mapping holding both the ``/**`` parameters (``joint_names``,
-        ``sample_time``, ``trajectory``, ``model``, ``feedback``) and the ``joint_sim``
-        ones, as :func:`hilc_core.config.load_node_params` or the node's declared ROS
-        parameters give them.
-
-    Returns
-    -------
-    tuple[CommonParams, SimParams]
-        The shared configuration and the simulator's, the latter with every per-joint list
-        expanded to one entry per joint name.
-
-    Raises
-    ------
-    ConfigError
-        Naming the parameter, what was expected and what was given.
-    """
-    common, sim = split_node_params(params, SimParams, NODE_NAME)
-    return common, sim.for_joints(common.n_joints)
-
-
-def load_config(path: str | Path) -> tuple[CommonParams, SimParams]:
-    """Read a hilc parameter file as the ``joint_sim`` node would.
-
-    The ``/**`` section gives :class:`~hilc_core.params.CommonParams`, the ``joint_sim``
-    section :class:`SimParams` (merged as ``--params-file`` does).
-
-    Raises
-    ------
-    ConfigError
-        If the file cannot be read or a value is invalid (the message names the parameter,
-        what was expected and what was given).
-    """
-    return configs_from_params(load_node_params(path, NODE_NAME))
-
-
 __all__ = [
     "NODE_NAME",
     "ConfigError",
@@ -289,6 +246,4 @@ __all__ = [
     "SimParams",
     "SpringRigParams",
     "TransmissionErrorParams",
-    "configs_from_params",
-    "load_config",
 ]

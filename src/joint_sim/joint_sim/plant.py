@@ -1,7 +1,7 @@
 """The nonlinear elastic-joint simulator (eqs. 34-40 with the disturbances d1, d2).
 
 One :class:`JointSimulator` simulates ``n`` independent joints, each with its own
-parameters, sampled at ``T = CommonParams.sample_time`` with a zero-order-hold torque.
+parameters, sampled at ``T = CommonParams.dt`` with a zero-order-hold torque.
 The ROS node (:mod:`joint_sim.node`) and the offline tests and runners drive the same class.
 
 Integration scheme
@@ -31,7 +31,7 @@ inputs by the second-order exponential Runge-Kutta scheme ETD2RK (Cox and Matthe
    inputs linear in time over the substep), ``z`` is set to ``z1``.
 
 ``Phi``, ``Gamma0``, ``Gamma1`` come from one matrix exponential per joint
-(:func:`joint_sim.model.discretize`). Putting the presliding spring (a 274 rad/s motor
+(:func:`joint_sim.integration.discretize`). Putting the presliding spring (a 274 rad/s motor
 mode) into the exact part halves the error of treating it explicitly; the stiff part,
 ``a`` up to 1.6e4 1/s at the trajectory's top motor speed of 40 rad/s, is handled by the
 exact bristle update (:func:`joint_sim.physics.lugre_z_update`), stable for any substep.
@@ -55,14 +55,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from hilc_core.config import ConfigError
+from hilc_core.models import state_space
 from hilc_core.params import CommonParams
-from numpy.typing import NDArray
+from hilc_core.types import FloatArray, IntArray
 
-from .model import discretize, linear_model
+from .integration import discretize
 from .params import SimParams
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 #: State of one joint: (theta_m, omega_m, theta_l, omega_l, z).
 _JointState = tuple[float, float, float, float, float]
@@ -169,7 +167,8 @@ def plant_matrices(sim: SimParams, j: int) -> tuple[FloatArray, FloatArray]:
         ``A`` (5, 5) and ``B`` (5, 3).
     """
     plant = sim.plant
-    A4, B4, _ = linear_model(plant, j, disturbance_inputs=True)
+    linear = state_space(plant, j)  # the one joint model of eqs. 34-40: inputs [u, d2]
+    A4, B4 = np.asarray(linear.A), np.asarray(linear.B)
     fr = sim.friction
     s0, s1 = (fr.sigma0[j], fr.sigma1[j]) if fr.enabled else (0.0, 0.0)
     jm = plant.jm[j]
@@ -179,13 +178,13 @@ def plant_matrices(sim: SimParams, j: int) -> tuple[FloatArray, FloatArray]:
     A[1, 4] = -s0 / jm
     A[4, 1] = 1.0
     B = np.zeros((5, 3))
-    B[:4, 0] = B4[:, 0]
-    B[:4, 1] = B4[:, 2]
+    B[:4, 0] = B4[:, 0]  # u, and d1, which enters like u (eq. 34)
+    B[:4, 1] = B4[:, 1]  # d2
     B[4, 2] = 1.0
     return A, B
 
 
-def _make_kernel(sim: SimParams, j: int, sample_time: float) -> _Kernel:
+def _make_kernel(sim: SimParams, j: int, dt: float) -> _Kernel:
     """Build the one-sample integrator of joint ``j`` (constants bound in a closure).
 
     See the module docstring for the scheme. The nonlinear inputs (eqs. 34-38) are
@@ -193,7 +192,7 @@ def _make_kernel(sim: SimParams, j: int, sample_time: float) -> _Kernel:
     """
     plant = sim.plant
     substeps = sim.substeps
-    h = sample_time / substeps
+    h = dt / substeps
     A, B = plant_matrices(sim, j)
     d = discretize(A, B, h)
     P, G, H = d.phi.tolist(), d.gamma0.tolist(), d.gamma1_over_h.tolist()
@@ -321,9 +320,9 @@ class JointSimulator:
         self.common = common
         self.n_joints = common.n_joints
         self.sim = sim.for_joints(self.n_joints)
-        self.sample_time = common.sample_time
+        self.dt = common.dt
         s = self.sim
-        self._kernels = [_make_kernel(s, j, self.sample_time) for j in range(self.n_joints)]
+        self._kernels = [_make_kernel(s, j, self.dt) for j in range(self.n_joints)]
         self._limit = [float(v) for v in s.torque_limit]
         two_pi = 2.0 * math.pi
         self._qm_count = [two_pi / c for c in s.encoders.motor_counts_per_rev]
@@ -342,7 +341,7 @@ class JointSimulator:
     @property
     def t(self) -> float:
         """Current simulation time t_k = k T [s]."""
-        return self._k * self.sample_time
+        return self._k * self.dt
 
     @property
     def sample_index(self) -> int:
@@ -526,7 +525,7 @@ class JointSimulator:
         data = np.array(rows).reshape(n_samples + 1, 6, n).transpose(1, 2, 0)
         self._reading = self._to_reading(rows[-1])
         k0 = self._k - n_samples
-        t = np.arange(k0, k0 + n_samples) * self.sample_time
+        t = np.arange(k0, k0 + n_samples) * self.dt
         motor, load = data[0, :, :-1], data[1, :, :-1]
         return TrialResult(
             t=t,
@@ -551,7 +550,7 @@ class JointSimulator:
 
     # ------------------------------------------------------------------ internals
     def _advance(self, torque: list[float]) -> None:
-        t0 = self._k * self.sample_time
+        t0 = self._k * self.dt
         states = self._states
         for j, kernel in enumerate(self._kernels):
             qm, wm, ql, wl, z = states[j]
@@ -598,7 +597,7 @@ class JointSimulator:
         n = self.n_joints
         a = np.array(flat)
         return Reading(
-            self._k * self.sample_time,
+            self._k * self.dt,
             a[0:n],
             a[n : 2 * n],
             a[2 * n : 3 * n],
@@ -614,6 +613,5 @@ __all__ = [
     "PlantState",
     "Reading",
     "TrialResult",
-    "linear_model",
     "plant_matrices",
 ]

@@ -15,11 +15,10 @@ from typing import Any
 import numpy as np
 import pytest
 from hilc_core.params import CommonParams
+from hilc_core.types import FloatArray
 from joint_sim.params import SimParams
 from joint_sim.plant import JointSimulator
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
 #: The node's console script in this environment.
 EXE = Path(sys.executable).parent / "joint_sim"
 N = 80.0
@@ -48,7 +47,7 @@ def move(t: float, t0: float, duration: float, distance: float) -> tuple[float, 
     return pos, vel
 
 
-def scenario_reference(n_samples: int, sample_time: float) -> tuple[list[float], list[float]]:
+def scenario_reference(n_samples: int, dt: float) -> tuple[list[float], list[float]]:
     """The paper's load profile shape: +0.8 rad over 0.3-2.1 s, -0.8 rad over 2.4-4.2 s.
 
     Returns the motor-side reference (times N) position [rad] and velocity [rad/s]. The
@@ -57,7 +56,7 @@ def scenario_reference(n_samples: int, sample_time: float) -> tuple[list[float],
     """
     pos, vel = [], []
     for k in range(n_samples):
-        t = k * sample_time
+        t = k * dt
         a = move(t, 0.3, 1.8, 0.8)
         b = move(t, 2.4, 1.8, -0.8)
         pos.append(N * (a[0] + b[0]))
@@ -82,7 +81,7 @@ def closed_loop(
     common = common or CommonParams()
     plant = JointSimulator(common, sim)
     r = plant.reset()
-    qd, vd = scenario_reference(n_samples, common.sample_time)
+    qd, vd = scenario_reference(n_samples, common.dt)
     out = {name: np.empty(n_samples) for name in ("qm", "wm", "ql", "wl", "u")}
     for k in range(n_samples):
         qm, wm = float(r.true_motor[0]), float(r.true_motor_velocity[0])

@@ -10,8 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hilc_core.config import ParameterFile
 from joint_sim.node_client import LockstepClient
-from joint_sim.params import load_config
+from joint_sim.params import SimParams
 from joint_sim.plant import JointSimulator
 from joint_sim_testing import EXE, ros_context, running_node
 from rclpy.context import Context
@@ -69,7 +70,7 @@ def test_lockstep_node_gives_the_library_samples_bit_for_bit(
     lockstep: tuple[LockstepClient, Path],
 ) -> None:
     client, config = lockstep
-    common, sim = load_config(config)
+    common, sim = ParameterFile.read(config).node_config("joint_sim", SimParams)
     assert common.n_samples == N_SAMPLES
     library = JointSimulator(common, sim)
     for trial in range(2):  # a second trial after a reset: fresh but identical noise
@@ -109,7 +110,7 @@ def test_bad_commands_are_rejected_counted_and_the_last_valid_torque_held(
     assert got.done == N_SAMPLES
     held = u.copy()
     held[0, 5:8] = u[0, 4]  # invalid_torque_policy: hold
-    common, sim = load_config(config)
+    common, sim = ParameterFile.read(config).node_config("joint_sim", SimParams)
     want = JointSimulator(common, sim).simulate(held)
     # the noise generator of the node has run other trials: compare the physics
     for name in ("true_motor", "true_load", "true_motor_velocity", "true_load_velocity"):
@@ -154,7 +155,7 @@ def test_invalid_config_exits_non_zero_naming_the_parameter(tmp_path: Path) -> N
     expected = "joint_sim.spring_rig.stiffness[0]: expected a number in [0, 1e+07], got -5.0"
     assert expected in proc.stdout + proc.stderr
     with pytest.raises(ValueError, match=r"spring_rig\.stiffness\[0\]: expected a number"):
-        load_config(config)
+        ParameterFile.read(config).node_config("joint_sim", SimParams)
 
 
 def test_help_names_topics_services_and_parameters() -> None:

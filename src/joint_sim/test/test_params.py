@@ -7,16 +7,16 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hilc_core.config import ConfigError, parameter_specs
-from hilc_core.params import CommonParams
-from joint_sim.params import SimParams, configs_from_params, load_config
+from hilc_core.config import ConfigError, ParameterFile, parameter_specs
+from hilc_core.params import CommonParams, node_config
+from joint_sim.params import SimParams
 
 ROOT = Path(__file__).resolve().parents[3]
 CONFIG = ROOT / "config" / "hilc.yaml"
 
 
 def test_shipped_config_loads_and_equals_the_defaults() -> None:
-    common, sim = load_config(CONFIG)
+    common, sim = ParameterFile.read(CONFIG).node_config("joint_sim", SimParams)
     assert common.n_samples == 4300
     assert sim == SimParams()
 
@@ -74,7 +74,7 @@ def _bad(tmp_path: Path, body: str) -> str:
     path = tmp_path / "bad.yaml"
     path.write_text("joint_sim:\n  ros__parameters:\n" + body)
     with pytest.raises(ConfigError) as info:
-        load_config(path)
+        ParameterFile.read(path).node_config("joint_sim", SimParams)
     return str(info.value)
 
 
@@ -103,11 +103,11 @@ def test_per_joint_lists_are_broadcast_or_must_match_the_joints() -> None:
     for spec in parameter_specs(CommonParams):
         if spec.kind.endswith("[]") and spec.name.split(".")[0] in ("model", "feedback"):
             base[spec.name] = list(spec.default) * 2
-    common, sim = configs_from_params({**base, "friction": {"fc": [0.1, 0.2]}})
+    common, sim = node_config({**base, "friction": {"fc": [0.1, 0.2]}}, SimParams, "joint_sim")
     assert common.n_joints == 2
     assert sim.friction.fc == (0.1, 0.2)
     assert sim.friction.fs == (0.1075, 0.1075)  # one entry, broadcast
     assert sim.plant.kj == (3.1e4, 3.1e4)
     with pytest.raises(ConfigError) as info:
-        configs_from_params({**base, "friction": {"fc": [0.1, 0.2, 0.3]}})
+        node_config({**base, "friction": {"fc": [0.1, 0.2, 0.3]}}, SimParams, "joint_sim")
     assert str(info.value) == ("joint_sim.friction.fc: expected 2 value(s), one per joint, got 3")

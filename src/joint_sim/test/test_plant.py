@@ -60,7 +60,7 @@ def _velocity_hold(speed: float, substeps: int, seconds: float = 1.5) -> JointSi
     plant = JointSimulator(COMMON, sim)
     r = plant.reset()
     ff = 1.114e-3 * speed + math.copysign(_g(speed), speed)
-    for _ in range(round(seconds / COMMON.sample_time)):
+    for _ in range(round(seconds / COMMON.dt)):
         u = ff + 0.05 * (speed - float(r.true_motor_velocity[0]))
         r = plant.step(np.array([u]))
     return plant
@@ -81,7 +81,7 @@ def test_stable_and_converged_at_the_top_motor_speed() -> None:
     """0.5 rad/s at the load is 40 rad/s at the motor: a sigma0 |v| / g ~ 1.6e4 1/s."""
     top = 0.5 * N
     a = SIGMA0 * top / _g(top)
-    assert a * COMMON.sample_time > 10  # a plain explicit scheme would be unstable here
+    assert a * COMMON.dt > 10  # a plain explicit scheme would be unstable here
     runs = {s: _velocity_hold(top, s, seconds=1.0) for s in (1, SIM.substeps, 64)}
     ref = runs[64].state
     for plant in runs.values():  # stable even with one substep per ms (a h = 16)

@@ -10,7 +10,7 @@ venv:
 
 ## The main job: the paper's experiment through the node graph, written to $(REPORT)/.
 report: venv
-	$(BIN)/experiment --config config/hilc.yaml --out $(REPORT)
+	$(BIN)/experiment --out $(REPORT)
 
 ## Every check and test (what CI runs).
 check: venv lint typecheck test
@@ -20,7 +20,7 @@ lint:
 	$(BIN)/ruff format --check .
 
 typecheck:
-	$(BIN)/mypy src/hilc_core/hilc_core src/joint_sim/joint_sim
+	$(BIN)/mypy src/hilc_core/hilc_core src/hilc_ros/hilc_ros src/joint_sim/joint_sim src/hilc_experiment/hilc_experiment
 
 test:
 	$(BIN)/python -m pytest

@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from hilc_core.ros_env import configure_ros_network, session_domain_id
+from hilc_ros.protocol.network import configure_ros_network, session_domain_id
 
 # a domain of its own (by process ID) unless the user chose one: no cross-talk with
 # other runs on this machine
@@ -127,8 +127,9 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def bench_node(repeats: int, executor: str) -> dict[str, Any]:
+    """The node (which spins rclpy's EventsExecutor) against a client spinning ``executor``."""
     import rclpy
-    from joint_sim.node_client import LockstepClient
+    from joint_sim.client import LockstepClient
     from rclpy.context import Context
 
     common, _ = ParameterFile.read(CONFIG).node_config("joint_sim", SimParams)
@@ -145,10 +146,12 @@ def bench_node(repeats: int, executor: str) -> dict[str, Any]:
         return [KP * (qd[i] - m) + KD * (vd[i] - (m - prev) / t)]
 
     with tempfile.TemporaryDirectory() as tmp:
-        exe = Path(sys.executable).parent / "joint_sim"
+        from hilc_experiment.orchestrate import find_executable
+
+        exe = find_executable("joint_sim")
         log = (Path(tmp) / "node.log").open("wb")
         proc = subprocess.Popen(
-            [str(exe), "--ros-args", "--params-file", str(CONFIG), "-p", f"executor:={executor}"],
+            [str(exe), "--ros-args", "--params-file", str(CONFIG)],
             stdout=log,
             stderr=subprocess.STDOUT,
         )
@@ -182,7 +185,7 @@ def bench_node(repeats: int, executor: str) -> dict[str, Any]:
             log.close()
     duration = common.n_samples * t
     return {
-        "executor": executor,
+        "client_executor": executor,
         "samples": common.n_samples,
         "wall_s": statistics.median(walls),
         "rtf": duration / statistics.median(walls),
@@ -224,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     for r in results["node"]:
         print(
-            f"{'node lockstep, ' + r['executor'] + ' executor':44s} "
+            f"{'node lockstep, client ' + r['client_executor'] + ' executor':44s} "
             f"{r['wall_s']:9.3f} {r['rtf']:12.2f}   (CPU per sample: node "
             f"{r['node_cpu_us_per_sample']:.0f} us, client {r['client_cpu_us_per_sample']:.0f} us)"
         )

@@ -28,7 +28,7 @@ from hilc_core.ilc import ILCParams, TrialData, initial_state, make_learner, upd
 from hilc_core.inversion import RationalFilter
 from hilc_core.models import joint_models
 from hilc_core.params import CommonParams
-from hilc_core.ros_env import configure_ros_network
+from hilc_ros.protocol.network import configure_ros_network
 from scipy import linalg
 
 

@@ -18,7 +18,7 @@ publishes the encoder samples, the controller's loop answers them). Reported:
 
 The node reports p50, p99 and max on ``/diagnostics``, not the whole distribution; so the
 controller runs in a child process that is the console script's ``main`` (the same
-:func:`hilc_ros.node_support.run_node` with the same node and spin function) and, after
+:func:`hilc_ros.framework.main` with the same node) and, after
 the node exits, saves the tick times the node recorded (``tick_times()``, on the
 CLOCK_MONOTONIC of every process) for this benchmark. Its ``/diagnostics`` figures (over
 the whole loop) are kept beside ours as a cross-check.
@@ -44,8 +44,8 @@ from typing import Any
 import numpy as np
 from bench_ros import Driver, node, ros_env, run_alone, script, set_params, work_dir, write_params
 from bench_simulator import config_data, scenario
-from hilc_core.ros_env import configure_ros_network
-from hilc_ros.orchestrate import NodeProcess, stop_processes
+from hilc_experiment.orchestrate import NodeProcess, stop_processes
+from hilc_ros.protocol.network import configure_ros_network
 from numpy.typing import NDArray
 
 #: Loop duration of a full and of a quick run [s].
@@ -83,28 +83,17 @@ def tick_statistics(periods: NDArray[np.float64]) -> dict[str, Any]:
 def controller_role(ticks_out: Path, ros_args: list[str]) -> int:
     """The controller node's main, then its recorded tick times to ``ticks_out``."""
     configure_ros_network()
-    from hilc_ros.node_support import run_node
+    from hilc_ros.controller import ControllerNode
+    from hilc_ros.framework import main as run_node
 
-    from hilc_ros import controller_node
+    class Recorded(ControllerNode):
+        """The controller, saving its tick times when it closes."""
 
-    built: list[Any] = []
+        def close(self) -> None:
+            np.save(ticks_out, self.tick_times())
+            super().close()
 
-    def make(args: argparse.Namespace) -> Any:
-        made = controller_node.make_node(args)
-        built.append(made)
-        return made
-
-    code = run_node(
-        ros_args,
-        controller_node.NODE_NAME,
-        controller_node.DESCRIPTION,
-        controller_node.EPILOG,
-        make,
-        controller_node.spin,
-    )
-    if built:
-        np.save(ticks_out, built[0].tick_times())
-    return int(code)
+    return int(run_node(Recorded, ros_args))
 
 
 def timer_role(duration: float, periods_out: Path) -> int:

@@ -2,10 +2,10 @@
 
 The ``joint_sim`` and ``controller`` nodes run as real processes (``.venv/bin/joint_sim``
 and ``.venv/bin/controller`` with one parameter file, ``config/hilc.yaml`` in lockstep).
-This script publishes trial i's arrays on ``/hilc/next_trial`` (latched, packed with
-:func:`hilc_ros.messages.pack_feedforward`), waits until the controller holds them (its
-``/diagnostics`` ``pending_trial``), calls ``/joint_sim/reset`` and ``/joint_sim/start_trial``
-and times from the start call to ``/joint_sim/trial_done``: 4300 samples, each one encoder
+This script publishes trial i's arrays on ``learner/next_trial`` (latched, packed with
+:func:`hilc_ros.protocol.pack_feedforward`), waits until the controller holds them
+(``controller/armed_trial``), calls ``joint_sim/reset`` and ``joint_sim/start_trial``
+and times from the start call to ``joint_sim/trial_done``: 4300 samples, each one encoder
 message answered by one torque command (plus ``/clock``, the load encoder and the ground
 truth, which nobody subscribes to here). joint_sim's ``lockstep_max_speed`` cap, which
 lets a recorder outside the handshake keep up, is lifted (no recorder runs here): this
@@ -46,8 +46,8 @@ from typing import Any
 import yaml
 from bench_simulator import config_data, scenario, summary
 from hilc_core.ilc import Feedforward
-from hilc_core.ros_env import configure_ros_network, session_domain_id
-from hilc_ros.orchestrate import NodeProcess, stop_processes
+from hilc_experiment.orchestrate import NodeProcess, stop_processes
+from hilc_ros.protocol.network import configure_ros_network, session_domain_id
 from joint_sim.params import SimParams
 
 #: Topics of the baseline pair (outside the hilc graph's names).
@@ -95,8 +95,8 @@ def ros_env(log_dir: Path) -> dict[str, str]:
 class Process(NodeProcess):
     """A child process with its own command line, stopped like the graph's nodes.
 
-    :class:`hilc_ros.orchestrate.NodeProcess` starts a console script with a parameter
-    file; this starts any command, so that :func:`hilc_ros.orchestrate.stop_processes`
+    :class:`hilc_experiment.orchestrate.NodeProcess` starts a console script with a parameter
+    file; this starts any command, so that :func:`hilc_experiment.orchestrate.stop_processes`
     (SIGINT, SIGTERM, SIGKILL after grace periods) stops both kinds alike.
 
     Parameters
@@ -114,8 +114,7 @@ class Process(NodeProcess):
     def __init__(
         self, name: str, argv: Sequence[str], log_path: Path, env: Mapping[str, str]
     ) -> None:
-        super().__init__(name, Path(os.devnull), log_path, env)
-        self.executable = Path(argv[0])
+        super().__init__(name, Path(os.devnull), log_path, env, executable=Path(argv[0]))
         self._argv = list(argv)
 
     @property
@@ -199,8 +198,8 @@ class Driver:
         configure_ros_network()  # before the rmw context starts
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from hilc_ros.learner_node import latched_qos
-        from joint_sim.node import DONE_TOPIC, QOS, RESET_SERVICE, START_SERVICE
+        from hilc_ros.protocol import names
+        from hilc_ros.protocol.qos import topic_profile
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
@@ -216,17 +215,28 @@ class Driver:
         self.executor.add_node(self.node)
         self._trigger = Trigger
         self._next_trial = self.node.create_publisher(
-            Float64MultiArray, "/hilc/next_trial", latched_qos()
+            Float64MultiArray, names.NEXT_TRIAL, topic_profile(names.NEXT_TRIAL)
         )
         #: (wall time [s], sample count) of every /joint_sim/trial_done received.
         self.done: list[tuple[float, int]] = []
         #: The last /diagnostics key-values per reporter (``joint_sim``, ``controller``).
         self.status: dict[str, dict[str, str]] = {}
-        self.node.create_subscription(UInt32, DONE_TOPIC, self._on_done, QOS)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, QOS)
+        #: The trials the controller said it holds the arrays of.
+        self.armed: list[int] = []
+        events = topic_profile(names.TRIAL_DONE)
+        self.node.create_subscription(UInt32, names.TRIAL_DONE, self._on_done, events)
+        self.node.create_subscription(
+            UInt32,
+            names.ARMED_TRIAL,
+            lambda msg: self.armed.append(int(msg.data)),
+            topic_profile(names.ARMED_TRIAL),
+        )
+        self.node.create_subscription(
+            DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, events
+        )
         self.clients = {
-            "reset": self.node.create_client(Trigger, RESET_SERVICE),
-            "start": self.node.create_client(Trigger, START_SERVICE),
+            "reset": self.node.create_client(Trigger, names.RESET),
+            "start": self.node.create_client(Trigger, names.START_TRIAL),
         }
 
     def _on_done(self, msg: Any) -> None:
@@ -234,7 +244,8 @@ class Driver:
 
     def _on_diagnostics(self, msg: Any) -> None:
         for status in msg.status:
-            self.status[status.name.split(":")[0]] = {kv.key: kv.value for kv in status.values}
+            reporter = status.name.split(":")[0].rsplit("/", 1)[-1]
+            self.status[reporter] = {kv.key: kv.value for kv in status.values}
 
     def spin_until(self, done: Callable[[], bool], doing: str, timeout_s: float) -> None:
         """Spin until ``done()``; RuntimeError on a timeout or a child's death."""
@@ -270,14 +281,14 @@ class Driver:
 
     def publish_arrays(self, ff: Feedforward) -> None:
         """Publish a trial's arrays on /hilc/next_trial (latched)."""
-        from hilc_ros.messages import pack_feedforward
+        from hilc_ros.protocol import pack_feedforward
 
         self._next_trial.publish(pack_feedforward(ff))
 
     def wait_controller_holds(self, trial_id: int) -> None:
-        """Wait until the controller reports the arrays of ``trial_id`` as pending."""
+        """Wait until the controller says it holds the arrays of ``trial_id``."""
         self.spin_until(
-            lambda: self.status.get("controller", {}).get("pending_trial") == str(trial_id),
+            lambda: trial_id in self.armed,
             f"waiting for the controller to hold the arrays of trial {trial_id}",
             READY_TIMEOUT_S,
         )
@@ -498,10 +509,10 @@ def baseline_run(env: Mapping[str, str], log: Path) -> dict[str, Any]:
 #: What must be connected before a trial (as hilc_ros.orchestrate.ENDPOINTS, without the
 #: recorder): a sample published before the controller's subscription matched is lost.
 ENDPOINTS = (
-    ("publisher", "/joint_sim/motor_encoder", "joint_sim"),
-    ("subscription", "/joint_sim/motor_encoder", "controller"),
-    ("publisher", "/hilc/torque_command", "controller"),
-    ("subscription", "/hilc/torque_command", "joint_sim"),
+    ("publisher", "joint_sim/motor_encoder", "joint_sim"),
+    ("subscription", "joint_sim/motor_encoder", "controller"),
+    ("publisher", "controller/torque_command", "controller"),
+    ("subscription", "controller/torque_command", "joint_sim"),
 )
 
 

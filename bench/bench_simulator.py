@@ -50,9 +50,9 @@ from hilc_core.controller import FeedbackController
 from hilc_core.ilc import Feedforward, ILCParams, feedforward, initial_state, make_learner
 from hilc_core.models import state_space
 from hilc_core.params import CommonParams
-from hilc_core.ros_env import configure_ros_network
 from hilc_core.runner import run_trial
 from hilc_core.types import FloatArray
+from hilc_ros.protocol.network import configure_ros_network
 from joint_sim.params import SimParams
 from joint_sim.physics import (
     lugre_friction,

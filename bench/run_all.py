@@ -10,7 +10,7 @@ iteration instead of ten.
 Before each section the suite waits (``--idle-wait``, 120 s at most) until the CPUs are
 idle: other processes on a 2-core machine would skew every figure; whether it was idle is
 recorded. Every ROS process of the suite keeps DDS on loopback
-(:func:`hilc_core.ros_env.configure_ros_network`) in a domain of its own: ``--domain-id``,
+(:func:`hilc_ros.protocol.network.configure_ros_network`) in a domain of its own: ``--domain-id``,
 or the first of a few candidates (from the process id) in which no other node is seen.
 
 Sections (``--only`` selects some):
@@ -49,7 +49,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hilc_core.ros_env import TEST_DOMAIN_IDS, configure_ros_network, session_domain_id
+from hilc_ros.protocol.network import TEST_DOMAIN_IDS, configure_ros_network, session_domain_id
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA = "hilc.bench/1"

@@ -37,8 +37,6 @@ joint_sim:
     lockstep_timeout: 5.0              # s of wall time without an answer: abort the trial
     lockstep_subscribers: 1            # readers matched before a lockstep start (2 with a recorder)
     lockstep_max_speed: 0.0            # lockstep pace cap, x real time (0: as fast as answered)
-    executor: events                   # events (rclpy EventsExecutor) | single_threaded
-    diagnostics_period: 1.0            # s of wall time between /diagnostics messages
     torque_limit: [5.0]                # N m, |u| <= limit [E]
     plant:                             # the TRUE plant of eqs. 34-40 (the /** model is nominal)
       gear_ratio: [80.0]               # [P]

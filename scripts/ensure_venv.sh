@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Create or update .venv with the pinned environment and the three packages (editable).
+# Create or update .venv with the pinned environment and the four packages (editable).
 # Idempotent: it does nothing when the inputs have not changed since the last install.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -7,8 +7,8 @@ venv="$root/.venv"
 python=${HILC_PYTHON:-python3}
 
 inputs=(requirements/requirements.in requirements/lock.txt
-        src/hilc_core/setup.py src/joint_sim/setup.py src/hilc_ros/setup.py
-        src/hilc_core/setup.cfg src/joint_sim/setup.cfg src/hilc_ros/setup.cfg
+        src/hilc_core/setup.py src/joint_sim/setup.py src/hilc_ros/setup.py src/hilc_experiment/setup.py
+        src/hilc_core/setup.cfg src/joint_sim/setup.cfg src/hilc_ros/setup.cfg src/hilc_experiment/setup.cfg
         scripts/ensure_venv.sh)
 stamp=$(cd "$root" && cat "${inputs[@]}" | sha256sum | cut -d' ' -f1)
 
@@ -32,5 +32,6 @@ quiet "$venv/bin/python" -m pip install -q -r "$root/requirements/requirements.i
 # compat mode: the packages' setup.cfg send scripts to lib/<pkg>/ (the ament layout);
 # .venv/bin gets its console scripts from the editable install regardless.
 quiet "$venv/bin/python" -m pip install -q --no-deps --no-build-isolation \
-  -e "$root/src/hilc_core" -e "$root/src/joint_sim" -e "$root/src/hilc_ros"
+  -e "$root/src/hilc_core" -e "$root/src/hilc_ros" -e "$root/src/joint_sim" \
+  -e "$root/src/hilc_experiment"
 echo "$stamp" > "$venv/.hilc-stamp"

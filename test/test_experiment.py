@@ -17,8 +17,8 @@ import yaml
 from hilc_core.config import ParameterFile
 from hilc_core.params import TrajectoryParams
 from hilc_core.trajectory import desired_load
+from hilc_experiment.experiment import run_experiment
 from hilc_ros.bag import read_trial
-from hilc_ros.experiment import run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 ITERATIONS = 1

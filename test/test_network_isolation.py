@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from hilc_core.ros_env import DISCOVERY_RANGE_VAR, DOMAIN_ID_VAR, configure_ros_network
+from hilc_ros.protocol.network import DISCOVERY_RANGE_VAR, DOMAIN_ID_VAR, configure_ros_network
 
 ETH_P_ALL = 0x0003
 ETH_P_IP = 0x0800
@@ -329,7 +329,7 @@ def test_parser_classifies_rtps_and_igmp_frames() -> None:
 
 _PRELUDE = """
 import os, sys, time
-from hilc_core.ros_env import configure_ros_network
+from hilc_ros.protocol.network import configure_ros_network
 configure_ros_network()
 import rclpy
 from std_msgs.msg import String

@@ -1,4 +1,8 @@
-"""hilc_core, and joint_sim apart from its node modules, never import ROS or rosbags."""
+"""hilc_core, and joint_sim apart from its ROS modules, never import ROS, rosbags or plotting.
+
+The numerics and the simulator library are pure: they run without ROS, and nothing in
+them draws (the report does).
+"""
 
 import ast
 import subprocess
@@ -9,6 +13,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FORBIDDEN = ("rclpy", "rosbags", "rosidl_runtime_py", "sensor_msgs", "std_msgs")
+#: Imported by no pure module's source. (python-control itself imports matplotlib, so the
+#: transitive check cannot forbid it: drawing stays out of hilc_core's own code.)
+NOT_IMPORTED = (*FORBIDDEN, "matplotlib")
+#: joint_sim's modules that are ROS adapters: the node and its lockstep client.
+ROS_MODULES = ("node.py", "client.py")
 
 
 def _pure_modules() -> list[Path]:
@@ -16,7 +25,7 @@ def _pure_modules() -> list[Path]:
     sim = [
         p
         for p in sorted((ROOT / "src/joint_sim/joint_sim").rglob("*.py"))
-        if not p.stem.startswith("node")
+        if p.name not in ROS_MODULES
     ]
     return core + sim
 
@@ -33,12 +42,12 @@ def _imported_roots(path: Path) -> set[str]:
 
 def test_there_are_pure_modules_to_check() -> None:
     names = {p.name for p in _pure_modules()}
-    assert {"config.py", "ros_env.py"} <= names
+    assert {"config.py", "ilc.py", "plant.py", "params.py"} <= names
 
 
 @pytest.mark.parametrize("path", _pure_modules(), ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_ros_import_in_source(path: Path) -> None:
-    bad = _imported_roots(path) & set(FORBIDDEN)
+    bad = _imported_roots(path) & set(NOT_IMPORTED)
     assert not bad, f"{path.relative_to(ROOT)} imports {sorted(bad)}"
 
 

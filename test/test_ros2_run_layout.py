@@ -1,10 +1,12 @@
-"""The colcon-built workspace has the layout `ros2 run <pkg> <exe>` relies on.
+"""The colcon-built workspace has the layout `ros2 run <pkg> <exe>` relies on, and runs.
 
-The three ament_python packages are built once, with the colcon of this venv, into a
+The four ament_python packages are built once, with the colcon of this venv, into a
 temporary directory. Then, in a shell that sourced the install space's ``setup.sh``, every
 console script declared in a package's ``setup.py`` is looked up the way ``ros2 run`` does
 (``ament_index_python.get_package_prefix(pkg)`` + ``lib/<pkg>/<exe>``) and run with
-``--help``. A console script whose module does not exist yet fails here, by design.
+``--help``, and ``run_trials`` runs two trials with the installed parameter file, starting
+the nodes it finds through the ament index. A console script whose module does not exist
+yet fails here, by design.
 """
 
 from __future__ import annotations
@@ -65,11 +67,9 @@ SCRIPTS = [
     for pkg, path in PACKAGES.items()
     for exe in _declared_console_scripts(path / "setup.py")
 ]
-CONFIGS = [
-    (pkg, yaml.name)
-    for pkg, path in PACKAGES.items()
-    for yaml in sorted(path.glob("config/*.yaml"))
-]
+#: The project's one parameter file, and the package that installs it.
+CONFIG = ROOT / "config" / "hilc.yaml"
+CONFIG_PACKAGE = "hilc_ros"
 
 
 def _clean_env(**extra: str) -> dict[str, str]:
@@ -132,13 +132,16 @@ def install(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return install
 
 
-def _sourced(install: Path, *argv: str) -> subprocess.CompletedProcess[str]:
+def _sourced(
+    install: Path, *argv: str, timeout: float = RUN_TIMEOUT_S, cwd: Path | None = None
+) -> subprocess.CompletedProcess[str]:
     """Run ``argv`` in a POSIX shell that sourced the install space's setup.sh."""
     script = '. "$HILC_INSTALL/setup.sh" || exit 97; exec "$@"'
     return _run(
         ["/bin/sh", "-c", script, "sh", *argv],
         env=_clean_env(HILC_INSTALL=str(install)),
-        timeout=RUN_TIMEOUT_S,
+        timeout=timeout,
+        cwd=cwd,
     )
 
 
@@ -153,10 +156,11 @@ def _package_prefix(install: Path, pkg: str) -> Path:
 
 
 def test_console_scripts_are_discovered() -> None:
-    assert {"hilc_core", "joint_sim", "hilc_ros"} <= set(PACKAGES)
+    assert set(PACKAGES) == {"hilc_core", "hilc_ros", "joint_sim", "hilc_experiment"}
     assert SCRIPTS, "no console script declared in any setup.py"
     assert ("joint_sim", "joint_sim") in SCRIPTS
     assert ("hilc_ros", "controller") in SCRIPTS
+    assert ("hilc_experiment", "run_trials") in SCRIPTS
 
 
 @pytest.mark.parametrize("pkg", sorted(PACKAGES))
@@ -192,15 +196,41 @@ def test_sourced_python_imports_the_installed_package(install: Path, pkg: str) -
     assert Path(result.stdout.strip()).is_relative_to(install / pkg), result.stdout
 
 
-def test_config_files_are_declared() -> None:
-    assert {pkg for pkg, _ in CONFIGS} >= {"joint_sim", "hilc_ros"}
+def test_one_parameter_file_installed_by_one_package_no_symlinks(install: Path) -> None:
+    assert not [p for p in SRC.rglob("*") if p.is_symlink()], "symlinks in src/"
+    installed = sorted(install.glob("*/share/*/config/*.yaml"))
+    assert installed == [
+        install / CONFIG_PACKAGE / "share" / CONFIG_PACKAGE / "config" / CONFIG.name
+    ]
+    assert installed[0].read_bytes() == CONFIG.read_bytes()
 
 
-@pytest.mark.parametrize(("pkg", "name"), CONFIGS)
-def test_config_is_installed(install: Path, pkg: str, name: str) -> None:
-    installed = install / pkg / "share" / pkg / "config" / name
-    assert installed.is_file(), f"{name} not installed to share/{pkg}/config"
-    assert installed.read_bytes() == (PACKAGES[pkg] / "config" / name).read_bytes()
+def test_run_trials_runs_in_the_workspace(install: Path, tmp_path: Path) -> None:
+    """Two lockstep trials with the installed parameter file (no --config), every node
+    started from the install space, found through the ament index."""
+    prefix = _package_prefix(install, "hilc_experiment")
+    run_dir = tmp_path / "run"
+    result = _sourced(
+        install,
+        str(prefix / "lib" / "hilc_experiment" / "run_trials"),
+        "--setting", "refilc_l",
+        "--iterations", "1",
+        "--run-dir", str(run_dir),
+        "--timeout", "60",
+        timeout=300,
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "refilc_l: 2 trials" in result.stdout
+    for node, pkg in (
+        ("joint_sim", "joint_sim"),
+        ("controller", "hilc_ros"),
+        ("learner", "hilc_ros"),
+    ):
+        first = (run_dir / "logs" / f"{node}.log").read_text().splitlines()[0]
+        assert str(install / pkg / "lib" / pkg / node) in first, first
+    params = (run_dir / "params.yaml").read_text()
+    assert str(install / CONFIG_PACKAGE / "share" / CONFIG_PACKAGE / "config") in params
 
 
 @pytest.mark.parametrize(("pkg", "exe"), SCRIPTS, ids=[f"{p}/{e}" for p, e in SCRIPTS])

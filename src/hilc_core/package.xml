@@ -2,17 +2,15 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>hilc_core</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>Hybrid two-stage model-based iterative learning control: the numerics (no ROS imports).</description>
   <maintainer email="maintainers@hilc.invalid">hilc maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>python-control-pip</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-control-pip</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -20,6 +20,7 @@ import pytest
 import yaml
 from hilc_core.ilc import Feedforward, TrialData
 from hilc_ros.bag import BagError, read_trial, write_trial
+from hilc_ros.protocol import cdr, dt_ns, names, qos
 
 N = 200
 DT = 0.001
@@ -100,57 +101,57 @@ def test_missing_bag_or_metadata(tmp_path: Path) -> None:
 
 
 def test_bag_without_the_load_topic(tmp_path: Path) -> None:
-    topics = [t for t in bag.RECORDED_TOPICS if t != bag.LOAD_TOPIC]
+    topics = [t for t in bag.RECORDED_TOPICS if t != names.LOAD_ENCODER]
     path, _data, _ff = _write(tmp_path / "b", topics=topics)
-    with pytest.raises(BagError, match=r"no /joint_sim/load_encoder messages"):
+    with pytest.raises(BagError, match=r"no joint_sim/load_encoder messages"):
         read_trial(path, 1, N, DT)
 
 
 def test_truncated_bag_names_topic_count_and_first_missing_index(tmp_path: Path) -> None:
-    path, data, _ff = _write(tmp_path / "b", samples={bag.LOAD_TOPIC: range(120)})
+    path, data, _ff = _write(tmp_path / "b", samples={names.LOAD_ENCODER: range(120)})
     with pytest.raises(BagError) as err:
         read_trial(path, 1, N, DT)
     assert str(err.value) == (
-        f"{path}: truncated bag: /joint_sim/load_encoder has 120 of {N} samples "
+        f"{path}: truncated bag: joint_sim/load_encoder has 120 of {N} samples "
         f"({N - 120} missing, first missing sample index 120)"
     )
     # Asked for, the missing samples are NaN and reported.
     rec = read_trial(path, 1, N, DT, allow_missing=True)
     np.testing.assert_array_equal(rec.data.load[:, :120], data.load[:, :120])
     assert np.isnan(rec.data.load[:, 120:]).all()
-    assert rec.alignment[bag.LOAD_TOPIC].missing == tuple(range(120, N))
+    assert rec.alignment[names.LOAD_ENCODER].missing == tuple(range(120, N))
     assert rec.alignment.n_missing == N - 120
-    assert "/joint_sim/load_encoder: 80 missing (first 120)" in rec.alignment.summary()
+    assert "joint_sim/load_encoder: 80 missing (first 120)" in rec.alignment.summary()
 
 
 def test_missing_ground_truth_samples_are_nan_not_an_error(tmp_path: Path) -> None:
-    path, _data, _ff = _write(tmp_path / "b", samples={bag.GROUND_TRUTH_TOPIC: range(10, N)})
+    path, _data, _ff = _write(tmp_path / "b", samples={names.GROUND_TRUTH: range(10, N)})
     rec = read_trial(path, 1, N, DT)
     assert rec.true_motor is not None
     assert np.isnan(rec.true_motor[:, :10]).all()
-    assert rec.alignment[bag.GROUND_TRUTH_TOPIC].missing == tuple(range(10))
+    assert rec.alignment[names.GROUND_TRUTH].missing == tuple(range(10))
 
 
 def test_duplicates_equal_are_reported_different_are_refused(tmp_path: Path) -> None:
     twice = [*range(N), 7, 7, 9]
-    path, data, _ff = _write(tmp_path / "b", samples={bag.TORQUE_TOPIC: twice})
+    path, data, _ff = _write(tmp_path / "b", samples={names.TORQUE_COMMAND: twice})
     rec = read_trial(path, 1, N, DT)
     np.testing.assert_array_equal(rec.data.torque, data.torque)
-    assert rec.alignment[bag.TORQUE_TOPIC].duplicated == (7, 9)
+    assert rec.alignment[names.TORQUE_COMMAND].duplicated == (7, 9)
     assert rec.alignment.n_duplicated == 2
 
     # The same sample twice with different values: which one is right is unknown.
     other = tmp_path / "other"
     data, ff, _truth = _trial()
     custom = bag.trial_custom_data(5, DT, N, NAMES)
-    writer = bag.TrialBagWriter(other, custom)
-    period = bag.messages.sample_period_ns(DT)
-    writer.write(bag.NEXT_TRIAL_TOPIC, 0, bag.feedforward_cdr(ff))
+    writer = bag.TrialBagWriter(other, custom, n_samples=N)
+    period = dt_ns(DT)
+    writer.write(names.NEXT_TRIAL, 0, bag.feedforward_cdr(ff))
     for k in range(N):
-        for topic, values in ((bag.MOTOR_TOPIC, data.motor), (bag.LOAD_TOPIC, data.load)):
+        for topic, values in ((names.MOTOR_ENCODER, data.motor), (names.LOAD_ENCODER, data.load)):
             writer.write(topic, k * period, bag.encoder_cdr(k, values[:, k], NAMES, period))
-        writer.write(bag.TORQUE_TOPIC, k * period, bag.torque_cdr(k, data.torque[:, k]))
-    writer.write(bag.MOTOR_TOPIC, 3 * period, bag.encoder_cdr(3, [99.0], NAMES, period))
+        writer.write(names.TORQUE_COMMAND, k * period, bag.torque_cdr(k, data.torque[:, k]))
+    writer.write(names.MOTOR_ENCODER, 3 * period, bag.encoder_cdr(3, [99.0], NAMES, period))
     writer.close()
     with pytest.raises(BagError, match=r"motor_encoder sample 3 is recorded twice with different"):
         read_trial(other, 1, N, DT)
@@ -164,7 +165,9 @@ def test_bag_of_another_trial(tmp_path: Path) -> None:
     data, ff, _truth = _trial()
     fake = bag.trial_custom_data(9, DT, N, NAMES)
     write_trial(tmp_path / "c", data, ff, DT, NAMES, custom_data=fake)
-    with pytest.raises(BagError, match=r"metadata says trial 9 but the recorded /hilc/next_trial"):
+    with pytest.raises(
+        BagError, match=r"metadata says trial 9 but the recorded learner/next_trial"
+    ):
         read_trial(tmp_path / "c", 1, N, DT)
 
 
@@ -182,10 +185,10 @@ def test_arrays_of_the_wrong_length(tmp_path: Path) -> None:
         read_trial(tmp_path / "c", 1, N + 1, DT)
     # An encoder message with two positions in a one-joint trial.
     other = tmp_path / "d"
-    writer = bag.TrialBagWriter(other, bag.trial_custom_data(5, DT, N, NAMES))
-    period = bag.messages.sample_period_ns(DT)
-    writer.write(bag.NEXT_TRIAL_TOPIC, 0, bag.feedforward_cdr(ff))
-    writer.write(bag.MOTOR_TOPIC, 0, bag.encoder_cdr(0, [1.0, 2.0], ("a", "b"), period))
+    writer = bag.TrialBagWriter(other, bag.trial_custom_data(5, DT, N, NAMES), n_samples=N)
+    period = dt_ns(DT)
+    writer.write(names.NEXT_TRIAL, 0, bag.feedforward_cdr(ff))
+    writer.write(names.MOTOR_ENCODER, 0, bag.encoder_cdr(0, [1.0, 2.0], ("a", "b"), period))
     writer.close()
     with pytest.raises(BagError, match=r"motor_encoder sample 0: expected 1 value\(s\), got 2"):
         read_trial(other, 1, N, DT)
@@ -196,10 +199,10 @@ def test_sample_time_mismatch_and_off_grid_stamps(tmp_path: Path) -> None:
     with pytest.raises(BagError, match=r"recorded with sample time 0.001 s, expected 0.002 s"):
         read_trial(path, 1, N, 0.002)
     _data, ff, _truth = _trial()
-    writer = bag.TrialBagWriter(tmp_path / "c", {})
-    writer.write(bag.NEXT_TRIAL_TOPIC, 0, bag.feedforward_cdr(ff))
+    writer = bag.TrialBagWriter(tmp_path / "c", {}, n_samples=N)
+    writer.write(names.NEXT_TRIAL, 0, bag.feedforward_cdr(ff))
     # Sample 1 of a 1.000001 ms grid: stamped 1 ns after sample 1 of the 1 ms grid.
-    writer.write(bag.MOTOR_TOPIC, 1_000_001, bag.encoder_cdr(1, [0.0], NAMES, 1_000_001))
+    writer.write(names.MOTOR_ENCODER, 1_000_001, bag.encoder_cdr(1, [0.0], NAMES, 1_000_001))
     writer.close()
     with pytest.raises(BagError, match=r"motor_encoder: off the sample grid"):
         read_trial(tmp_path / "c", 1, N, DT)
@@ -220,26 +223,26 @@ def test_storage_file_cut_short_is_a_bag_error(tmp_path: Path) -> None:
 def test_unlabeled_torque_commands_are_counted_not_aligned(tmp_path: Path) -> None:
     data, ff, _truth = _trial()
     path = tmp_path / "b"
-    writer = bag.TrialBagWriter(path, bag.trial_custom_data(5, DT, N, NAMES))
-    period = bag.messages.sample_period_ns(DT)
-    writer.write(bag.NEXT_TRIAL_TOPIC, 0, bag.feedforward_cdr(ff))
+    writer = bag.TrialBagWriter(path, bag.trial_custom_data(5, DT, N, NAMES), n_samples=N)
+    period = dt_ns(DT)
+    writer.write(names.NEXT_TRIAL, 0, bag.feedforward_cdr(ff))
     for k in range(N):
-        for topic, values in ((bag.MOTOR_TOPIC, data.motor), (bag.LOAD_TOPIC, data.load)):
+        for topic, values in ((names.MOTOR_ENCODER, data.motor), (names.LOAD_ENCODER, data.load)):
             writer.write(topic, k * period, bag.encoder_cdr(k, values[:, k], NAMES, period))
-        writer.write(bag.TORQUE_TOPIC, k * period, bag.torque_cdr(k, data.torque[:, k]))
-    writer.write(bag.TORQUE_TOPIC, (N - 1) * period, bag.torque_cdr(None, [0.0]))  # watchdog
+        writer.write(names.TORQUE_COMMAND, k * period, bag.torque_cdr(k, data.torque[:, k]))
+    writer.write(names.TORQUE_COMMAND, (N - 1) * period, bag.torque_cdr(None, [0.0]))  # watchdog
     writer.close()
     rec = read_trial(path, 1, N, DT)
     np.testing.assert_array_equal(rec.data.torque, data.torque)
-    assert rec.alignment[bag.TORQUE_TOPIC].unlabeled == 1
+    assert rec.alignment[names.TORQUE_COMMAND].unlabeled == 1
     # Only unlabeled commands (a real-time bag): they cannot be aligned.
     only = tmp_path / "rt"
-    writer = bag.TrialBagWriter(only, bag.trial_custom_data(5, DT, N, NAMES))
-    writer.write(bag.NEXT_TRIAL_TOPIC, 0, bag.feedforward_cdr(ff))
+    writer = bag.TrialBagWriter(only, bag.trial_custom_data(5, DT, N, NAMES), n_samples=N)
+    writer.write(names.NEXT_TRIAL, 0, bag.feedforward_cdr(ff))
     for k in range(N):
-        for topic, values in ((bag.MOTOR_TOPIC, data.motor), (bag.LOAD_TOPIC, data.load)):
+        for topic, values in ((names.MOTOR_ENCODER, data.motor), (names.LOAD_ENCODER, data.load)):
             writer.write(topic, k * period, bag.encoder_cdr(k, values[:, k], NAMES, period))
-        writer.write(bag.TORQUE_TOPIC, k * period, bag.torque_cdr(None, data.torque[:, k]))
+        writer.write(names.TORQUE_COMMAND, k * period, bag.torque_cdr(None, data.torque[:, k]))
     writer.close()
     with pytest.raises(BagError, match=r"carries a 'sample=<k>' label"):
         read_trial(only, 1, N, DT)
@@ -248,7 +251,7 @@ def test_unlabeled_torque_commands_are_counted_not_aligned(tmp_path: Path) -> No
 def test_writer_refuses_an_existing_directory(tmp_path: Path) -> None:
     (tmp_path / "b").mkdir()
     with pytest.raises(BagError, match="cannot create the bag"):
-        bag.TrialBagWriter(tmp_path / "b", {})
+        bag.TrialBagWriter(tmp_path / "b", {}, n_samples=N)
 
 
 @pytest.mark.parametrize(("sec", "nanosec"), [(0, 0), (4, 299_000_000), (2**31 - 1, 999_999_999)])
@@ -261,19 +264,24 @@ def test_stamp_fast_path_matches_rclpy(sec: int, nanosec: int) -> None:
     msg.header.stamp = Time(sec=sec, nanosec=nanosec)
     msg.name = ["joint1"]
     msg.position = [0.25]
-    assert bag.joint_state_stamp_ns(serialize_message(msg)) == sec * 10**9 + nanosec
-    assert bag.torque_sample(bag.torque_cdr(17, [1.0])) == 17
-    assert bag.torque_sample(bag.torque_cdr(None, [1.0])) is None
+    assert cdr.joint_state_stamp_ns(serialize_message(msg)) == sec * 10**9 + nanosec
+    assert cdr.parse_float64_multiarray(bag.torque_cdr(17, [1.0])) == ("sample=17", [1.0])
+    assert cdr.parse_float64_multiarray(bag.torque_cdr(None, [1.0])) == ("joint", [1.0])
 
 
-def test_protocol_qos_and_bag_path() -> None:
+def test_protocol_qos_as_a_bag_records_it_and_bag_path() -> None:
     assert bag.bag_path("out", 7) == Path("out/trial_007")
-    latched = bag.protocol_qos(bag.NEXT_TRIAL_TOPIC)
+    latched = qos.bag_profile(names.NEXT_TRIAL, N)
     assert (latched.depth, latched.durability.name) == (1, "TRANSIENT_LOCAL")
-    plain = bag.protocol_qos(bag.MOTOR_TOPIC)
-    assert (plain.depth, plain.durability.name, plain.reliability.name) == (
-        100,
+    # the per-sample writers keep a whole trial of history, and the bag says so
+    sample = qos.bag_profile(names.MOTOR_ENCODER, N)
+    assert (sample.depth, sample.durability.name, sample.reliability.name) == (
+        N + qos.DEPTH,
         "VOLATILE",
         "RELIABLE",
     )
-    assert bag.duration_to_qos_time(2**63 - 1) == bag.INFINITE
+    event = qos.bag_profile(names.TRIAL_DONE, N)
+    assert event.depth == qos.DEPTH
+    assert qos.duration_to_qos_time(2**63 - 1) == qos.INFINITE
+    # the rclpy profile and the recorded one agree
+    assert qos.topic_profile(names.MOTOR_ENCODER, N).depth == sample.depth

@@ -1,20 +1,20 @@
 """The ``controller`` node as a real process on loopback DDS, driven by a test node.
 
-* Its subscriptions are exactly the motor encoder and ``/hilc/next_trial``: no load topic.
+* Its subscriptions are exactly the motor encoder and ``learner/next_trial``: no load topic.
 * Lockstep: every answered torque equals hilc_core's FeedbackController run offline on the
   same inputs, bit for bit, labeled ``sample=<k>``; arrays published mid-trial only become
   active at the next sample 0; no arrays, or a sample past their end: zero torque.
 * Bad input (wrong sizes, NaN, off-grid stamps, other joint names, bytes that are no
   JointState) is rejected, counted and logged, and
   the last valid arrays stay in use; the watchdog commands zero torque once, unlabeled.
-* A 5 s real-time run completes and reports its tick statistics (no timing assertions).
+* A 5 s real-time run (in a namespace of its own) completes and reports its tick
+  statistics (no timing assertions).
 * ``--help`` works; an invalid parameter exits with EXIT_CONFIG naming the parameter.
 * The serialized encoder decoder (used) and the message one (fallback) agree.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import subprocess
 import threading
 import time
@@ -24,18 +24,25 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hilc_core.config import ParameterFile, from_params
+from hilc_core.config import ParameterFile
 from hilc_core.controller import FeedbackController
 from hilc_core.ilc import Feedforward
 from hilc_core.params import CommonParams
+from hilc_experiment.orchestrate import find_executable
+from hilc_ros.controller import ControllerParams
+from hilc_ros.protocol import names
+from hilc_ros.protocol.qos import topic_profile
 
-H = importlib.import_module("_node_harness")  # this directory is on pytest's pythonpath
 pytestmark = pytest.mark.ros
 
-MOTOR = "/joint_sim/motor_encoder"
-NEXT_TRIAL = "/hilc/next_trial"
-TORQUE = "/hilc/torque_command"
-DIAGNOSTICS = "/diagnostics"
+MOTOR = names.MOTOR_ENCODER
+NEXT_TRIAL = names.NEXT_TRIAL
+TORQUE = names.TORQUE_COMMAND
+DIAGNOSTICS = names.DIAGNOSTICS
+#: The controller's status on /diagnostics (suffix of its name).
+STATUS = ": feedback controller"
+#: Trial length of these tests [s]: 500 samples.
+DURATION = 0.5
 #: Watchdog of the lockstep tests [s]: long enough that a loaded test process does not
 #: trip it between samples, short enough to test quickly.
 WATCHDOG = 0.3
@@ -69,23 +76,33 @@ def positions(ff: Feedforward, seed: int) -> np.ndarray:
     return 0.9 * ff.motor_reference + 2e-4 * rng.standard_normal(ff.motor_reference.shape)
 
 
+def _test_node(ros_tools: Any, name: str, namespace: str | None = None) -> Any:
+    """A test node with the support's timeouts and the diagnostics reader at hand."""
+    h = ros_tools.RosNode(name, namespace=namespace)
+    h.STARTUP_TIMEOUT = ros_tools.STARTUP_TIMEOUT
+    h.diagnostics_values = ros_tools.diagnostics_values
+    return h
+
+
 class Rig:
     """The test node's side of the controller's topics."""
 
-    def __init__(self, h: Any, common: CommonParams, prefix: str = "") -> None:
+    def __init__(self, h: Any, common: CommonParams, node_name: str = "/controller") -> None:
         from diagnostic_msgs.msg import DiagnosticArray
-        from hilc_ros.messages import answered_sample, sample_period_ns
+        from hilc_ros.protocol import answered_sample, dt_ns
         from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
+        from std_msgs.msg import Float64MultiArray, UInt32
 
         self.h = h
         self.common = common
-        self.period_ns = sample_period_ns(common.dt)
+        self.period_ns = dt_ns(common.dt)
+        self.motor_names = names.side_names(common.joint_names, names.MOTOR_SIDE)
         node = h.node
-        self.motor_pub = node.create_publisher(JointState, prefix + MOTOR, H.qos())
+        self.motor_pub = node.create_publisher(JointState, MOTOR, topic_profile(MOTOR, 1000))
         self.next_pub = node.create_publisher(
-            Float64MultiArray, prefix + NEXT_TRIAL, H.qos(1, latched=True)
+            Float64MultiArray, NEXT_TRIAL, topic_profile(NEXT_TRIAL)
         )
+        self.armed: list[int] = []
         self.answers: dict[int, np.ndarray] = {}
         self.labels: list[str] = []
         self.unlabeled: list[tuple[float, list[float]]] = []
@@ -102,18 +119,24 @@ class Rig:
                 self.answers[k] = np.array(msg.data)
 
         def on_diag(msg: Any) -> None:
-            values = H.diagnostics_values(msg, "controller")
+            values = h.diagnostics_values(msg, node_name + STATUS)
             if values is not None:
                 self.diags.append(values)
 
         self.torque_sub = node.create_subscription(
-            Float64MultiArray, prefix + TORQUE, on_torque, H.qos(1000)
+            Float64MultiArray, TORQUE, on_torque, topic_profile(TORQUE, 1000)
         )
         self.diag_sub = node.create_subscription(
-            DiagnosticArray, prefix + DIAGNOSTICS, on_diag, H.qos()
+            DiagnosticArray, DIAGNOSTICS, on_diag, topic_profile(DIAGNOSTICS)
+        )
+        self.armed_sub = node.create_subscription(
+            UInt32,
+            names.ARMED_TRIAL,
+            lambda m: self.armed.append(m.data),
+            topic_profile(names.ARMED_TRIAL),
         )
         self._msg = JointState()
-        self._msg.name = list(common.joint_names)
+        self._msg.name = list(self.motor_names)
 
     def wait_ready(self) -> bool:
         """Until the controller's endpoints are matched with ours."""
@@ -125,7 +148,7 @@ class Rig:
                     and self.torque_sub.get_publisher_count() > 0
                     and self.diag_sub.get_publisher_count() > 0
                 ),
-                H.STARTUP_TIMEOUT,
+                self.h.STARTUP_TIMEOUT,
             )
         )
 
@@ -137,10 +160,13 @@ class Rig:
         return int(value) if value is not None else 0
 
     def send_arrays(self, ff: Feedforward) -> None:
-        """Publish a trial's arrays and wait until the controller holds them pending."""
-        from hilc_ros.messages import pack_feedforward
+        """Publish a trial's arrays and wait until the controller holds them pending
+        (it says so on ``controller/armed_trial``)."""
+        from hilc_ros.protocol import pack_feedforward
 
+        self.armed.clear()
         self.next_pub.publish(pack_feedforward(ff))
+        assert self.h.spin_until(lambda: ff.trial_id in self.armed)
         assert self.h.spin_until(lambda: self.diag("pending_trial") == str(ff.trial_id))
 
     def send_bad_arrays(self, msg: Any) -> None:
@@ -150,15 +176,15 @@ class Rig:
         assert self.h.spin_until(lambda: self.counter("rejected_next_trial") == before + 1)
 
     def publish_sample(
-        self, k: int, q: Any, nanosec_offset: int = 0, names: list[str] | None = None
+        self, k: int, q: Any, nanosec_offset: int = 0, joints: list[str] | None = None
     ) -> None:
-        from hilc_ros.messages import stamp_of
+        from hilc_ros.protocol import stamp_of
 
         stamp = stamp_of(k, self.period_ns)
         stamp.nanosec += nanosec_offset
         self._msg.header.stamp = stamp
         self._msg.position = [float(x) for x in q]
-        self._msg.name = list(self.common.joint_names) if names is None else names
+        self._msg.name = list(self.motor_names) if joints is None else joints
         self.motor_pub.publish(self._msg)
 
     def answer(self, k: int, q: Any) -> np.ndarray:
@@ -179,15 +205,19 @@ class Rig:
 
 
 @pytest.fixture(scope="module")
-def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Rig, Any]]:
+def rig(tmp_path_factory: pytest.TempPathFactory, ros_tools: Any) -> Iterator[tuple[Rig, Any]]:
     """A lockstep controller process and the test node talking to it."""
     d = tmp_path_factory.mktemp("controller")
-    params = H.short_params(d, {"controller": {"mode": "lockstep", "watchdog_timeout": WATCHDOG}})
-    common = from_params(
-        CommonParams, ParameterFile.read(params).node("controller"), allow_unknown=True
+    params = ros_tools.short_config(
+        d,
+        {"controller": {"mode": "lockstep", "watchdog_timeout": WATCHDOG}},
+        duration=DURATION,
     )
-    proc = H.NodeProcess("controller", ["--ros-args", "--params-file", str(params)], d / "log")
-    h = H.TestNode("controller_test")
+    common, _ = ParameterFile.read(params).node_config(names.CONTROLLER, ControllerParams)
+    proc = ros_tools.NodeProcess(
+        "controller", ["--ros-args", "--params-file", str(params)], d / "log"
+    )
+    h = _test_node(ros_tools, "controller_test")
     try:
         r = Rig(h, common)
         assert r.wait_ready(), f"controller did not come up:\n{proc.log()}"
@@ -211,11 +241,11 @@ def test_subscribes_to_motor_encoder_and_next_trial_only(rig: tuple[Rig, Any]) -
             return set(), set()
         return {t for t, _ in subs}, {t for t, _ in pubs}
 
-    assert r.h.spin_until(lambda: bool(graph()[0]), H.STARTUP_TIMEOUT)
+    assert r.h.spin_until(lambda: bool(graph()[0]), r.h.STARTUP_TIMEOUT)
     subs, pubs = graph()
-    assert subs - {"/parameter_events"} == {MOTOR, NEXT_TRIAL}
+    assert subs - {"/parameter_events"} == {"/" + MOTOR, "/" + NEXT_TRIAL}
     assert not [t for t in subs if "load" in t]
-    assert {TORQUE, DIAGNOSTICS} <= pubs
+    assert {"/" + TORQUE, "/" + names.ARMED_TRIAL, DIAGNOSTICS} <= pubs
 
 
 def test_zero_torque_without_arrays_and_past_their_end(rig: tuple[Rig, Any]) -> None:
@@ -254,7 +284,7 @@ def test_lockstep_equals_offline_and_arrays_switch_at_trial_start(rig: tuple[Rig
 
 
 def test_bad_input_is_rejected_and_the_last_valid_arrays_stay(rig: tuple[Rig, Any]) -> None:
-    from hilc_ros.messages import pack_feedforward
+    from hilc_ros.protocol import pack_feedforward
 
     r, proc = rig
     n = r.common.n_samples
@@ -283,7 +313,7 @@ def test_bad_input_is_rejected_and_the_last_valid_arrays_stay(rig: tuple[Rig, An
     r.answers.pop(3, None)
     r.publish_sample(3, [0.0, 0.0])
     r.publish_sample(4, [0.0], nanosec_offset=1)
-    r.publish_sample(5, [0.0], names=["not_" + r.common.joint_names[0]])
+    r.publish_sample(5, [0.0], joints=[r.common.joint_names[0]])  # the load side's name
     r.motor_pub.publish(b"\x00\x01\x00\x00\x07")  # serialized, but not a JointState
     assert r.h.spin_until(lambda: r.counter("invalid_encoder") == before + 4, 5.0)
     r.h.spin_for(0.2)
@@ -292,7 +322,7 @@ def test_bad_input_is_rejected_and_the_last_valid_arrays_stay(rig: tuple[Rig, An
     log = proc.log()
     assert "expected 1 position(s), got 2" in log
     assert "expected a multiple of the sample period" in log
-    assert f"expected joints {list(r.common.joint_names)}" in log
+    assert f"expected {r.motor_names}, got {list(r.common.joint_names)}" in log
     assert "not a serialized JointState" in log
 
 
@@ -313,12 +343,12 @@ def test_watchdog_commands_zero_once_unlabeled(rig: tuple[Rig, Any]) -> None:
 
 
 def test_help_and_invalid_parameter(tmp_path: Path) -> None:
-    exe = str(H.VENV_BIN / "controller")
+    exe = str(find_executable("controller"))
     out = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0
     for text in (MOTOR, NEXT_TRIAL, TORQUE, "ros2 run hilc_ros controller --ros-args"):
         assert text in out.stdout
-    from hilc_ros.node_support import EXIT_CONFIG
+    from hilc_ros.framework import EXIT_CONFIG
 
     bad = subprocess.run(
         [exe, "--ros-args", "-r", "__node:=controller_bad", "-p", "watchdog_timeout:=0.0"],
@@ -331,32 +361,26 @@ def test_help_and_invalid_parameter(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("trigger", ["timer", "sample"])
-def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str) -> None:
+def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str, ros_tools: Any) -> None:
     """5 s of the 1 kHz loop against encoder samples at about 1 kHz (no timing asserts).
 
-    Topics are remapped under /rt so that the lockstep controller of the other tests does
-    not see these samples.
+    The controller and the test node run in the namespace /rt, so that the lockstep
+    controller of the other tests does not see these samples: the relative names resolve
+    there.
     """
-    from hilc_ros.messages import pack_feedforward
+    from hilc_ros.protocol import pack_feedforward
 
-    params = H.short_params(tmp_path, {})
-    common = from_params(
-        CommonParams, ParameterFile.read(params).node("controller"), allow_unknown=True
-    )
-    remaps = [
-        arg
-        for topic in (MOTOR, NEXT_TRIAL, TORQUE, DIAGNOSTICS)
-        for arg in ("-r", f"{topic}:=/rt{topic}")
-    ]
-    args = ["--ros-args", "--params-file", str(params), "-r", "__node:=controller_rt"]
-    args += ["-p", "mode:=realtime", "-p", "realtime_duration:=5.0", *remaps]
+    params = ros_tools.short_config(tmp_path, duration=DURATION)
+    common, _ = ParameterFile.read(params).node_config(names.CONTROLLER, ControllerParams)
+    args = ["--ros-args", "--params-file", str(params), "-r", "__ns:=/rt"]
+    args += ["-p", "mode:=realtime", "-p", "realtime_duration:=5.0"]
     args += ["-p", f"realtime_trigger:={trigger}"]
-    proc = H.NodeProcess("controller", args, tmp_path / "log")
-    h = H.TestNode("controller_rt_test")
+    proc = ros_tools.NodeProcess("controller", args, tmp_path / "log")
+    h = _test_node(ros_tools, "controller_rt_test", namespace="/rt")
     stop = threading.Event()
     feeder: threading.Thread | None = None
     try:
-        r = Rig(h, common, prefix="/rt")
+        r = Rig(h, common, node_name="/rt/controller")
         assert r.wait_ready(), f"controller did not come up:\n{proc.log()}"
         n = common.n_samples
         r.next_pub.publish(pack_feedforward(arrays(41, n, seed=11, spikes=False)))
@@ -423,8 +447,8 @@ def test_both_encoder_decoders_agree(
     names: list[str], position: list[float], frame_id: str
 ) -> None:
     """The message path (fallback) and the serialized path see the same sample."""
-    from hilc_ros.controller_node import decode_joint_state
-    from joint_sim.node_cdr import parse_joint_state_named
+    from hilc_ros.controller import decode_joint_state
+    from hilc_ros.protocol.cdr import parse_joint_state_named
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 

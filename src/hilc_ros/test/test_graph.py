@@ -5,42 +5,39 @@
 * Replaying the run's bags through ``learner_replay`` gives the node's updates to 1e-12.
 * A learner killed (SIGKILL) after trial 2 and restarted continues from trial 3 with the
   results of an uninterrupted run.
-* A node that cannot start fails the run with its name and its log.
+* A node that cannot start fails the run with its name and its log; an invalid parameter
+  of any node is refused before anything starts.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import signal
 import subprocess
-import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from hilc_core.config import ParameterFile
 from hilc_core.ilc import make_learner
 from hilc_core.runner import run_setting
-from hilc_ros.learner_state import arrays_file, read_metrics
+from hilc_experiment.orchestrate import find_executable
+from hilc_ros.learner import LearnerParams
+from hilc_ros.learner.state import arrays_file, read_metrics
+from hilc_ros.protocol import names
 
-S = importlib.import_module("_graph_support")  # this directory is on pytest's pythonpath
-VENV_BIN = Path(sys.executable).parent
 #: Fields of a trial's metrics, and how close the graph must be to the offline runner.
 FIELDS = ("load_rms", "load_max", "true_load_rms", "true_load_max", "ep_rms", "gamma_u", "gamma_r")
 OFFLINE_RTOL = 1e-9
 
 
-@pytest.fixture(scope="session")
-def shared(tmp_path_factory: pytest.TempPathFactory) -> S.SharedRun:
-    return S.shared_run(tmp_path_factory)
-
-
-def test_run_dir_holds_bags_state_metrics_and_logs(shared: S.SharedRun) -> None:
+def test_run_dir_holds_bags_state_metrics_and_logs(shared_run: Any, graph_tools: Any) -> None:
+    shared = shared_run
     summary = shared.summary
     run_dir = summary.run_dir
-    n = S.ITERATIONS + 1
-    assert summary.setting == S.SETTING
+    n = shared.iterations + 1
+    assert summary.setting == shared.setting
     assert [t.trial_id for t in summary.trials] == list(range(n))
     assert len(summary.bags) == n
     assert all(Path(b).parent == run_dir / "bags" for b in summary.bags)
@@ -51,12 +48,12 @@ def test_run_dir_holds_bags_state_metrics_and_logs(shared: S.SharedRun) -> None:
     assert summary.exit_codes == {"joint_sim": 0, "controller": 0, "recorder": 0, "learner": 0}
     data = json.loads((run_dir / "metrics.json").read_text())
     assert data["complete"] is True
-    assert data["setting"] == S.SETTING
+    assert data["setting"] == shared.setting
     assert data["config"] == str(shared.config.resolve())
     assert data["wall_time_s"] > 0
     assert [t["trial_id"] for t in data["trials"]] == list(range(n))
     jsonl = read_metrics(run_dir / "learner" / "metrics.jsonl")
-    assert S.metrics_values(jsonl) == S.metrics_values(summary.metrics)
+    assert graph_tools.metrics_values(jsonl) == graph_tools.metrics_values(summary.metrics)
     # the progress line of a trial names its id, load RMS/max and wall time
     line = str(summary.trials[0])
     assert line.startswith("trial 0: load RMS ")
@@ -64,22 +61,23 @@ def test_run_dir_holds_bags_state_metrics_and_logs(shared: S.SharedRun) -> None:
     assert line.endswith(" s)")
 
 
-def test_lockstep_graph_equals_offline_runner(shared: S.SharedRun) -> None:
+def test_lockstep_graph_equals_offline_runner(shared_run: Any) -> None:
     """Per-iteration metrics of the node graph = run_setting on the same configuration."""
     from hilc_ros.bag import read_trial
-    from hilc_ros.learner_node import split_params
     from joint_sim.params import SimParams
     from joint_sim.plant import JointSimulator
 
-    common, sim = ParameterFile.read(shared.config).node_config("joint_sim", SimParams)
-    _common, params = split_params(ParameterFile.read(shared.config).node("learner"))
+    shared = shared_run
+    file = ParameterFile.read(shared.config)
+    common, sim = file.node_config(names.JOINT_SIM, SimParams)
+    _common, params = file.node_config(names.LEARNER, LearnerParams)
     assert _common == common
     learner = make_learner(common, params.ilc)
     # The node seeds its plant once (in the constructor) and resets it without a seed
     # before each trial, so the noise runs on from trial to trial: seed=None here does
     # the same with a plant built from the same configuration (seed included).
     offline = run_setting(
-        JointSimulator(common, sim), learner, common.feedback, S.ITERATIONS, keep_records=True
+        JointSimulator(common, sim), learner, common.feedback, shared.iterations, keep_records=True
     )
     graph = shared.summary.metrics
     assert len(graph) == len(offline.metrics)
@@ -99,12 +97,15 @@ def test_lockstep_graph_equals_offline_runner(shared: S.SharedRun) -> None:
     assert graph[-1].load_rms[0] < graph[0].load_rms[0]
 
 
-def test_replay_of_the_bags_gives_the_nodes_updates(shared: S.SharedRun, tmp_path: Path) -> None:
+def test_replay_of_the_bags_gives_the_nodes_updates(
+    shared_run: Any, tmp_path: Path, graph_tools: Any
+) -> None:
+    shared = shared_run
     summary = shared.summary
     state_dir = tmp_path / "replay"
     out = subprocess.run(
         [
-            str(VENV_BIN / "learner_replay"),
+            str(find_executable("learner_replay", "hilc_experiment")),
             "--config",
             str(shared.config),
             "--state-dir",
@@ -120,7 +121,8 @@ def test_replay_of_the_bags_gives_the_nodes_updates(shared: S.SharedRun, tmp_pat
         f"trial {k}" for k in range(len(summary.bags))
     ]
     replayed = read_metrics(state_dir / "metrics.jsonl")
-    for r, g in zip(S.metrics_values(replayed), S.metrics_values(summary.metrics), strict=True):
+    values = graph_tools.metrics_values
+    for r, g in zip(values(replayed), values(summary.metrics), strict=True):
         assert r.keys() == g.keys()
         for key, value in g.items():
             if isinstance(value, list):
@@ -139,9 +141,12 @@ def test_replay_of_the_bags_gives_the_nodes_updates(shared: S.SharedRun, tmp_pat
                 )
 
 
-def test_killed_learner_continues_where_it_stopped(shared: S.SharedRun, tmp_path: Path) -> None:
-    from hilc_ros.orchestrate import Orchestrator, run_trials
+def test_killed_learner_continues_where_it_stopped(
+    shared_run: Any, tmp_path: Path, graph_tools: Any
+) -> None:
+    from hilc_experiment.orchestrate import Orchestrator, run_trials
 
+    shared = shared_run
     restarted: list[int] = []
 
     def kill_after_trial_2(trial_id: int, orchestrator: Orchestrator) -> None:
@@ -150,20 +155,21 @@ def test_killed_learner_continues_where_it_stopped(shared: S.SharedRun, tmp_path
 
     summary = run_trials(
         shared.config,
-        S.SETTING,
-        S.ITERATIONS,
+        shared.setting,
+        shared.iterations,
         tmp_path / "run",
-        timeout_s=S.STEP_TIMEOUT_S,
+        timeout_s=graph_tools.STEP_TIMEOUT_S,
         after_trial=kill_after_trial_2,
     )
     assert restarted == [-signal.SIGKILL]
     log = (summary.run_dir / "logs" / "learner.log").read_text()
     assert "continuing from" in log
     assert "awaiting trial 3" in log
-    assert [t.trial_id for t in summary.trials] == list(range(S.ITERATIONS + 1))
+    assert [t.trial_id for t in summary.trials] == list(range(shared.iterations + 1))
     # identical results: every trial's metrics and the final state
-    assert S.metrics_values(summary.metrics) == S.metrics_values(shared.summary.metrics)
-    last = arrays_file(S.ITERATIONS + 1)
+    values = graph_tools.metrics_values
+    assert values(summary.metrics) == values(shared.summary.metrics)
+    last = arrays_file(shared.iterations + 1)
     with (
         np.load(summary.state_dir / last) as resumed,
         np.load(shared.summary.state_dir / last) as uninterrupted,
@@ -172,36 +178,59 @@ def test_killed_learner_continues_where_it_stopped(shared: S.SharedRun, tmp_path
             np.testing.assert_array_equal(resumed[name], uninterrupted[name], err_msg=name)
     # the restarted learner's metrics file has each trial exactly once
     ids = [m.trial_id for m in read_metrics(summary.state_dir / "metrics.jsonl")]
-    assert ids == list(range(S.ITERATIONS + 1))
+    assert ids == list(range(shared.iterations + 1))
 
 
 def test_a_node_that_cannot_start_fails_the_run_naming_it(
-    shared: S.SharedRun, tmp_path: Path
+    shared_run: Any, tmp_path: Path, graph_tools: Any
 ) -> None:
-    from hilc_ros.orchestrate import RunError, run_trials
+    from hilc_experiment.orchestrate import RunError, run_trials
+    from hilc_ros.learner.state import StateLock
 
     run_dir = tmp_path / "run"
-    with pytest.raises(RunError) as err:
+    # another process holds the learner's state directory: the learner cannot configure
+    lock = StateLock(run_dir / "learner")
+    try:
+        with pytest.raises(RunError) as err:
+            run_trials(
+                shared_run.config,
+                shared_run.setting,
+                1,
+                run_dir,
+                timeout_s=graph_tools.STEP_TIMEOUT_S,
+            )
+    finally:
+        lock.release()
+    message = str(err.value)
+    assert "learner exited with code 2" in message
+    assert str(run_dir / "logs" / "learner.log") in message
+    assert "in use by another process" in message  # the log's tail says why
+    data = json.loads((run_dir / "metrics.json").read_text())
+    assert data["complete"] is False
+    assert "learner" in data["error"]
+
+
+def test_an_invalid_parameter_of_any_node_is_refused_before_anything_starts(
+    shared_run: Any, tmp_path: Path
+) -> None:
+    from hilc_core.config import ConfigError
+    from hilc_experiment.orchestrate import run_trials
+
+    run_dir = tmp_path / "run"
+    with pytest.raises(ConfigError, match=r"controller\.watchdog_timeout: expected a number"):
         run_trials(
-            shared.config,
-            S.SETTING,
+            shared_run.config,
+            shared_run.setting,
             1,
             run_dir,
             overrides={"controller": {"watchdog_timeout": 0.0}},
-            timeout_s=S.STEP_TIMEOUT_S,
         )
-    message = str(err.value)
-    assert "controller exited with code" in message
-    assert str(run_dir / "logs" / "controller.log") in message
-    assert "watchdog_timeout" in message  # the log's tail says why
-    data = json.loads((run_dir / "metrics.json").read_text())
-    assert data["complete"] is False
-    assert "controller" in data["error"]
+    assert not (run_dir / "logs" / "controller.log").exists()  # no node was started
 
 
-def test_run_dir_of_a_previous_run_is_refused(shared: S.SharedRun) -> None:
+def test_run_dir_of_a_previous_run_is_refused(shared_run: Any) -> None:
     from hilc_core.config import ConfigError
-    from hilc_ros.orchestrate import run_trials
+    from hilc_experiment.orchestrate import run_trials
 
     with pytest.raises(ConfigError, match="already holds"):
-        run_trials(shared.config, S.SETTING, 1, shared.summary.run_dir)
+        run_trials(shared_run.config, shared_run.setting, 1, shared_run.summary.run_dir)

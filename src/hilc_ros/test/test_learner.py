@@ -1,7 +1,7 @@
 """The learner: its persisted state, the ``learner`` node and the ``learner_replay`` CLI.
 
 The node and CLI tests use the bags of the session's shared lockstep run
-(``_graph_support.shared_run``) and bad bags derived from them: a bag without the load
+(the ``shared_run`` fixture) and bad bags derived from them: a bag without the load
 topic, truncated bags (half the messages; a storage file cut in half), another trial's
 bag. Each must give a clear error with the state unchanged and nothing published, and
 the node must keep running and learn from the next good bag.
@@ -9,12 +9,10 @@ the node must keep running and learn from the next good bag.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import shutil
 import subprocess
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,11 +32,11 @@ from hilc_core.ilc import (
 )
 from hilc_core.metrics import TrialMetrics
 from hilc_core.params import CommonParams, TrajectoryParams
-from hilc_core.ros_env import configure_ros_network
 from hilc_core.runner import run_trial
+from hilc_experiment.orchestrate import find_executable
 from hilc_ros.bag import read_trial, write_trial
-from hilc_ros.learner_node import LearnerSession, split_params
-from hilc_ros.learner_state import (
+from hilc_ros.learner import LearnerParams, LearnerSession
+from hilc_ros.learner.state import (
     STATE_FILE,
     StateError,
     StateLock,
@@ -50,13 +48,12 @@ from hilc_ros.learner_state import (
     reconcile_metrics,
     save_state,
 )
-from hilc_ros.params import LearnerParams
+from hilc_ros.protocol import names
+from hilc_ros.protocol.network import configure_ros_network
 from joint_sim.params import SimParams
 from joint_sim.plant import JointSimulator
 
-S = importlib.import_module("_graph_support")  # this directory is on pytest's pythonpath
-VENV_BIN = Path(sys.executable).parent
-LOAD_TOPIC = "/joint_sim/load_encoder"
+LOAD_TOPIC = "/" + names.LOAD_ENCODER
 
 
 def _env() -> dict[str, str]:
@@ -223,7 +220,9 @@ def _run_and_write(session: LearnerSession, plant: JointSimulator, bag: Path, **
     )
 
 
-def test_session_equals_the_core_update_and_survives_a_restart(tmp_path: Path) -> None:
+def test_session_equals_the_core_update_and_survives_a_restart(
+    tmp_path: Path, bag_tools: Any
+) -> None:
     """Learning from bags = hilc_core.ilc.update on the same arrays; a reopened session
     continues with the persisted state and refuses what it must refuse."""
     common, params = _session_config(tmp_path / "state")
@@ -256,10 +255,10 @@ def test_session_equals_the_core_update_and_survives_a_restart(tmp_path: Path) -
         ff = reopened.feedforward()
         stale = Feedforward(ff.trial_id, ff.motor_reference, ff.torque + 1e-6)
         bag = _run_and_write(reopened, plant, tmp_path / "stale", feedforward=stale)
-        before = S.dir_snapshot(tmp_path / "state")
+        before = bag_tools.dir_snapshot(tmp_path / "state")
         with pytest.raises(ValueError, match="other arrays than the learner made"):
             reopened.process(bag)
-        assert S.dir_snapshot(tmp_path / "state") == before
+        assert bag_tools.dir_snapshot(tmp_path / "state") == before
         assert reopened.next_trial_id == 2
     finally:
         reopened.close()
@@ -271,22 +270,21 @@ def test_session_equals_the_core_update_and_survives_a_restart(tmp_path: Path) -
 
 # ---------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="session")
-def shared(tmp_path_factory: pytest.TempPathFactory) -> S.SharedRun:
-    return S.shared_run(tmp_path_factory)
-
-
-@pytest.fixture(scope="session")
-def bad_bags(shared: S.SharedRun, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def bad_bags(
+    shared_run: Any, bag_tools: Any, tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Path]:
     """Bad variants of trial 0's bag, each under a path of its own."""
-    bags = shared.summary.bags
+    bags = shared_run.summary.bags
     d = tmp_path_factory.mktemp("bad_bags")
     return {
-        "no load topic": S.rewrite_bag(
+        "no load topic": bag_tools.rewrite_bag(
             bags[0], d / "no_load", lambda topic, i, n: topic != LOAD_TOPIC
         ),
-        "half the messages": S.rewrite_bag(bags[0], d / "half", lambda topic, i, n: i < n // 2),
-        "storage file cut": S.cut_storage_file(bags[0], d / "cut"),
-        "another trial": S.copy_bag(bags[1], d / "trial_1_copy"),
+        "half the messages": bag_tools.rewrite_bag(
+            bags[0], d / "half", lambda topic, i, n: i < n // 2
+        ),
+        "storage file cut": bag_tools.cut_storage_file(bags[0], d / "cut"),
+        "another trial": bag_tools.copy_bag(bags[1], d / "trial_1_copy"),
     }
 
 
@@ -299,40 +297,42 @@ EXPECTED_ERROR = {
 }
 
 
-def _learner_config(shared: S.SharedRun) -> tuple[CommonParams, ILCParams]:
-
-    common, params = split_params(ParameterFile.read(shared.config).node("learner"))
+def _learner_config(shared: Any) -> tuple[CommonParams, ILCParams]:
+    common, params = ParameterFile.read(shared.config).node_config(names.LEARNER, LearnerParams)
     return common, params.ilc
 
 
 # ---------------------------------------------------------------------------- the node
 def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
-    shared: S.SharedRun,
+    shared_run: Any,
     bad_bags: dict[str, Path],
     tmp_path: Path,
+    graph_tools: Any,
+    bag_tools: Any,
 ) -> None:
-    from hilc_ros.orchestrate import NodeProcess, stop_processes
+    shared = shared_run
+    from hilc_experiment.orchestrate import NodeProcess, stop_processes
 
     state_dir = tmp_path / "state"
-    params = S.params_file_for_learner(tmp_path / "cfg", state_dir)
+    params = graph_tools.learner_config(tmp_path / "cfg", state_dir)
     log = tmp_path / "learner.log"
     node = NodeProcess("learner", params, log, _env())
-    probe = S.Probe()
+    probe = graph_tools.Probe()
     try:
         node.start()
         assert probe.spin_until(lambda: len(probe.next_trials) == 1), node.log_tail()
         assert probe.next_trials[0].trial_id == 0
-        before = S.dir_snapshot(state_dir)
+        before = bag_tools.dir_snapshot(state_dir)
         for what, bag in bad_bags.items():
             probe.announce(bag)
-            assert S.wait_for_log(log, f"cannot learn from {bag}", probe), (what, node.log_tail())
+            assert probe.wait_for_log(log, f"cannot learn from {bag}"), (what, node.log_tail())
             line = next(x for x in log.read_text().splitlines() if f"cannot learn from {bag}" in x)
             assert EXPECTED_ERROR[what] in line, (what, line)
             assert "State unchanged (still awaiting trial 0)" in line
             probe.spin_for(0.3)
             assert node.poll() is None, f"{what}: the learner died:\n{node.log_tail()}"
             assert len(probe.next_trials) == 1, f"{what}: the learner published"
-            assert S.dir_snapshot(state_dir) == before, f"{what}: the state changed"
+            assert bag_tools.dir_snapshot(state_dir) == before, f"{what}: the state changed"
 
         # the genuine bag of trial 0 is learned from: next_trial 1, the run's own arrays
         good = shared.summary.bags[0]
@@ -351,7 +351,7 @@ def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
 
         # the same path again: already learned from, ignored
         probe.announce(good)
-        assert S.wait_for_log(log, f"already learned from {Path(good).resolve()}", probe)
+        assert probe.wait_for_log(log, f"already learned from {Path(good).resolve()}")
         probe.spin_for(0.3)
         assert len(probe.next_trials) == 2
     finally:
@@ -360,10 +360,10 @@ def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
     assert codes["learner"] == (0, "SIGINT"), node.log_tail()
 
 
-def test_invalid_learner_parameter_exits_naming_it(tmp_path: Path) -> None:
-    params = S.params_file_for_learner(tmp_path / "cfg", tmp_path / "state", ilc={"q_order": 0})
+def test_invalid_learner_parameter_exits_naming_it(tmp_path: Path, graph_tools: Any) -> None:
+    params = graph_tools.learner_config(tmp_path / "cfg", tmp_path / "state", ilc={"q_order": 0})
     out = subprocess.run(
-        [str(VENV_BIN / "learner"), "--ros-args", "--params-file", str(params)],
+        [str(find_executable("learner")), "--ros-args", "--params-file", str(params)],
         capture_output=True,
         text=True,
         timeout=60,
@@ -371,15 +371,17 @@ def test_invalid_learner_parameter_exits_naming_it(tmp_path: Path) -> None:
     )
     assert out.returncode == 2, out.stdout + out.stderr
     assert "ilc.q_order" in out.stderr
-    assert "out of range" in out.stderr
+    assert "expected an integer in [1, 12], got 0" in out.stderr
 
 
-def test_state_of_another_setting_makes_the_node_exit(shared: S.SharedRun, tmp_path: Path) -> None:
+def test_state_of_another_setting_makes_the_node_exit(
+    shared_run: Any, tmp_path: Path, graph_tools: Any
+) -> None:
     state_dir = tmp_path / "state"
-    shutil.copytree(shared.summary.state_dir, state_dir)
-    params = S.params_file_for_learner(tmp_path / "cfg", state_dir, ilc={"setting": "refilc_l"})
+    shutil.copytree(shared_run.summary.state_dir, state_dir)
+    params = graph_tools.learner_config(tmp_path / "cfg", state_dir, ilc={"setting": "refilc_l"})
     out = subprocess.run(
-        [str(VENV_BIN / "learner"), "--ros-args", "--params-file", str(params)],
+        [str(find_executable("learner")), "--ros-args", "--params-file", str(params)],
         capture_output=True,
         text=True,
         timeout=60,
@@ -404,7 +406,7 @@ def _replay(capsys: pytest.CaptureFixture[str], *argv: str | Path) -> Replayed:
     """``learner_replay`` run in-process: its ``main`` is the console script's, and the
     process start (seconds of imports) is paid once, not per bag. The console script
     itself runs in test_graph's replay test."""
-    from hilc_ros.replay import main
+    from hilc_experiment.replay import main
 
     capsys.readouterr()
     code = main([str(a) for a in argv])
@@ -419,14 +421,14 @@ def _replay_bags(
 
 
 def test_replay_refuses_bad_bags_with_the_message(
-    shared: S.SharedRun,
+    shared_run: Any,
     bad_bags: dict[str, Path],
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     for what, bag in bad_bags.items():
         state_dir = tmp_path / what.replace(" ", "_")
-        out = _replay_bags(capsys, shared.config, state_dir, bag)
+        out = _replay_bags(capsys, shared_run.config, state_dir, bag)
         assert out.returncode == 1, (what, out.stdout, out.stderr)
         assert f"learner_replay: {bag}:" in out.stderr, (what, out.stderr)
         assert EXPECTED_ERROR[what] in out.stderr, (what, out.stderr)
@@ -435,11 +437,12 @@ def test_replay_refuses_bad_bags_with_the_message(
 
 
 def test_replay_stops_at_a_bad_bag_keeping_the_good_ones(
-    shared: S.SharedRun,
+    shared_run: Any,
     bad_bags: dict[str, Path],
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
+    shared = shared_run
     bags = shared.summary.bags
     state_dir = tmp_path / "state"
     out = _replay_bags(
@@ -460,10 +463,10 @@ def test_replay_stops_at_a_bad_bag_keeping_the_good_ones(
 
 
 def test_replay_needs_a_valid_configuration(
-    shared: S.SharedRun, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    shared_run: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    bag = shared.summary.bags[0]
-    out = _replay(capsys, "--config", shared.config, "--set", "ilc.setting=bogus", bag)
+    bag = shared_run.summary.bags[0]
+    out = _replay(capsys, "--config", shared_run.config, "--set", "ilc.setting=bogus", bag)
     assert out.returncode == 2
     assert "ilc.setting" in out.stderr
     assert "bogus" in out.stderr
@@ -472,9 +475,9 @@ def test_replay_needs_a_valid_configuration(
     assert "missing.yaml: cannot read parameter file" in out.stderr
 
 
-def test_feedforward_of_the_persisted_states_matches_the_bags(shared: S.SharedRun) -> None:
+def test_feedforward_of_the_persisted_states_matches_the_bags(shared_run: Any) -> None:
     """Each persisted state's arrays are what the next trial ran with (recorded in its bag)."""
-
+    shared = shared_run
     common, ilc = _learner_config(shared)
     learner = make_learner(common, ilc)
     state_dir = shared.summary.state_dir

@@ -1,18 +1,17 @@
 """The ``recorder`` node as a real process, fed a short fake trial by a test node.
 
-* ``/recorder/start`` refuses without a ``/hilc/next_trial``, while a bag is open, and when
+* ``recorder/start`` refuses without a ``learner/next_trial``, while a bag is open, and when
   the bag directory exists; a complete trial closes the bag and announces its path.
 * The bag, read back with an independent reader (``mcap`` + ``mcap_ros2``), holds exactly
   what was published, with simulation-time timestamps, and equals what
   :func:`hilc_ros.bag.read_trial` returns; ``metadata.yaml`` says version 9, storage mcap,
   has offered QoS profiles per topic and the trial's custom data.
 * A trial with missing samples closes on ``completion_timeout`` (the log says what is
-  missing; the reader refuses it); ``/recorder/stop`` closes a bag early, unannounced.
+  missing; the reader refuses it); ``recorder/stop`` closes a bag early, unannounced.
 """
 
 from __future__ import annotations
 
-import importlib.util
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -20,52 +19,59 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
-from hilc_core.config import ParameterFile, from_params
+from hilc_core.config import ParameterFile
 from hilc_core.ilc import Feedforward
 from hilc_core.params import CommonParams
+from hilc_ros.protocol import names
+from hilc_ros.protocol.qos import topic_profile
+from hilc_ros.recorder import RecorderParams
 
-H = importlib.import_module("_node_harness")  # this directory is on pytest's pythonpath
 pytestmark = pytest.mark.ros
 
-MOTOR = "/joint_sim/motor_encoder"
-LOAD = "/joint_sim/load_encoder"
-TRUTH = "/joint_sim/ground_truth"
-TORQUE = "/hilc/torque_command"
-DONE = "/joint_sim/trial_done"
-NEXT_TRIAL = "/hilc/next_trial"
-RECORDED = "/hilc/trial_recorded"
+MOTOR = names.MOTOR_ENCODER
+LOAD = names.LOAD_ENCODER
+TRUTH = names.GROUND_TRUTH
+TORQUE = names.TORQUE_COMMAND
+DONE = names.TRIAL_DONE
+NEXT_TRIAL = names.NEXT_TRIAL
+RECORDED = names.TRIAL_RECORDED
 COMPLETION_TIMEOUT = 1.0
+#: Trial length of these tests [s]: 500 samples.
+DURATION = 0.5
 
 
 class Fake:
     """The test node standing in for joint_sim, controller and learner."""
 
-    def __init__(self, h: Any, common: CommonParams) -> None:
-        from hilc_ros.messages import sample_period_ns
+    def __init__(self, h: Any, common: CommonParams, startup_timeout: float) -> None:
+        from hilc_ros.protocol import dt_ns
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray, String, UInt32
         from std_srvs.srv import Trigger
 
         self.h, self.common = h, common
-        self.period_ns = sample_period_ns(common.dt)
+        self.startup_timeout = startup_timeout
+        self.period_ns = dt_ns(common.dt)
         node = h.node
         # Deep publisher histories: the test publishes a whole trial at once, faster than
         # lockstep would, and a reliable KEEP_LAST writer drops what is not yet acked.
-        deep = H.qos(5000)
+        deep = topic_profile(MOTOR, 5000)
         self.pubs = {
             MOTOR: node.create_publisher(JointState, MOTOR, deep),
             LOAD: node.create_publisher(JointState, LOAD, deep),
             TRUTH: node.create_publisher(JointState, TRUTH, deep),
             TORQUE: node.create_publisher(Float64MultiArray, TORQUE, deep),
-            DONE: node.create_publisher(UInt32, DONE, H.qos()),
+            DONE: node.create_publisher(UInt32, DONE, topic_profile(DONE)),
         }
-        self.next_pub = node.create_publisher(Float64MultiArray, NEXT_TRIAL, H.qos(1, True))
+        self.next_pub = node.create_publisher(
+            Float64MultiArray, NEXT_TRIAL, topic_profile(NEXT_TRIAL)
+        )
         self.recorded: list[str] = []
         self.recorded_sub = node.create_subscription(
-            String, RECORDED, lambda m: self.recorded.append(m.data), H.qos(1, True)
+            String, RECORDED, lambda m: self.recorded.append(m.data), topic_profile(RECORDED)
         )
-        self.start_client = node.create_client(Trigger, "/recorder/start")
-        self.stop_client = node.create_client(Trigger, "/recorder/stop")
+        self.start_client = node.create_client(Trigger, names.RECORD_START)
+        self.stop_client = node.create_client(Trigger, names.RECORD_STOP)
         self._trigger = Trigger
         self._uint32 = UInt32
         #: The response to a start request before any arrays were published.
@@ -81,7 +87,7 @@ class Fake:
                     and self.next_pub.get_subscription_count() > 0
                     and self.recorded_sub.get_publisher_count() > 0
                 ),
-                H.STARTUP_TIMEOUT,
+                self.startup_timeout,
             )
         )
 
@@ -111,24 +117,26 @@ class Fake:
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64MultiArray
 
-        names = list(self.common.joint_names)
+        joints = list(self.common.joint_names)
+        motor_names = names.side_names(joints, names.MOTOR_SIDE)
+        load_names = names.side_names(joints, names.LOAD_SIDE)
         n = trial["motor"].shape[1]
         skip = skip or {}
         for k in range(n):
             # Built as the bag module's helpers build them (same bytes as a bag holds).
             out = {
                 MOTOR: deserialize_message(
-                    encoder_cdr(k, trial["motor"][:, k], names, self.period_ns), JointState
+                    encoder_cdr(k, trial["motor"][:, k], motor_names, self.period_ns), JointState
                 ),
                 LOAD: deserialize_message(
-                    encoder_cdr(k, trial["load"][:, k], names, self.period_ns), JointState
+                    encoder_cdr(k, trial["load"][:, k], load_names, self.period_ns), JointState
                 ),
                 TRUTH: deserialize_message(
                     ground_truth_cdr(
                         k,
                         trial["true_motor"][:, k],
                         trial["true_load"][:, k],
-                        names,
+                        joints,
                         self.period_ns,
                     ),
                     JointState,
@@ -154,7 +162,9 @@ def make_trial(n: int, seed: int) -> dict[str, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Fake, Any, Path]]:
+def rig(
+    tmp_path_factory: pytest.TempPathFactory, ros_tools: Any
+) -> Iterator[tuple[Fake, Any, Path]]:
     """A recorder process (bags under <tmp>/bags) and the fake graph, for the module.
 
     Its first start request, before any arrays were published, is kept in
@@ -162,7 +172,7 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Fake, Any, P
     """
     tmp_path = tmp_path_factory.mktemp("recorder")
     bags = tmp_path / "bags"
-    params = H.short_params(
+    params = ros_tools.short_config(
         tmp_path,
         {
             "recorder": {
@@ -171,14 +181,15 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Fake, Any, P
                 "record_ground_truth": True,
             }
         },
+        duration=DURATION,
     )
-    common = from_params(
-        CommonParams, ParameterFile.read(params).node("recorder"), allow_unknown=True
+    common, _ = ParameterFile.read(params).node_config(names.RECORDER, RecorderParams)
+    proc = ros_tools.NodeProcess(
+        "recorder", ["--ros-args", "--params-file", str(params)], tmp_path / "log"
     )
-    proc = H.NodeProcess("recorder", ["--ros-args", "--params-file", str(params)], tmp_path / "log")
-    h = H.TestNode("recorder_test")
+    h = ros_tools.RosNode("recorder_test")
     try:
-        fake = Fake(h, common)
+        fake = Fake(h, common, ros_tools.STARTUP_TIMEOUT)
         assert fake.wait_ready(), f"recorder did not come up:\n{proc.log()}"
         fake.first_start = fake.start()
         yield fake, proc, bags
@@ -200,14 +211,14 @@ def _independent_read(bag_dir: Path) -> dict[str, list[tuple[int, Any]]]:
 
 def test_records_a_trial_that_reads_back_as_published(rig: tuple[Fake, Any, Path]) -> None:
     from hilc_ros.bag import read_trial
-    from hilc_ros.messages import pack_feedforward
+    from hilc_ros.protocol import pack_feedforward
 
     fake, proc, bags = rig
     c = fake.common
     n = c.n_samples
     refused = fake.first_start
     assert not refused.success
-    assert "no valid /hilc/next_trial" in refused.message
+    assert f"no valid {NEXT_TRIAL}" in refused.message
 
     rng = np.random.default_rng(1)
     ff = Feedforward(7, rng.standard_normal((1, n)), rng.standard_normal((1, n)))
@@ -234,14 +245,14 @@ def test_records_a_trial_that_reads_back_as_published(rig: tuple[Fake, Any, Path
     assert meta["version"] == 9
     assert meta["storage_identifier"] == "mcap"
     topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
-    assert set(topics) == {MOTOR, LOAD, TRUTH, TORQUE, DONE, NEXT_TRIAL}
+    assert set(topics) == {"/" + t for t in (MOTOR, LOAD, TRUTH, TORQUE, DONE, NEXT_TRIAL)}
     for name, t in topics.items():
         profiles = t["topic_metadata"]["offered_qos_profiles"]
         assert profiles, name
         assert all(p["reliability"] == "reliable" for p in profiles), name
-        durability = "transient_local" if name == NEXT_TRIAL else "volatile"
+        durability = "transient_local" if name == "/" + NEXT_TRIAL else "volatile"
         assert all(p["durability"] == durability for p in profiles), name
-    assert {name: t["message_count"] for name, t in topics.items()} == {
+    assert {name[1:]: t["message_count"] for name, t in topics.items()} == {
         MOTOR: n,
         LOAD: n,
         TRUTH: n,
@@ -249,6 +260,13 @@ def test_records_a_trial_that_reads_back_as_published(rig: tuple[Fake, Any, Path
         DONE: 1,
         NEXT_TRIAL: 1,
     }
+    # each publisher's history as the protocol offers it: a whole trial for the samples
+    depth = {
+        name[1:]: t["topic_metadata"]["offered_qos_profiles"][0]["depth"]
+        for name, t in topics.items()
+    }
+    assert depth[MOTOR] == depth[TORQUE] == n + 100
+    assert depth[NEXT_TRIAL] == 1
     custom = meta["custom_data"]
     assert custom["hilc.trial_id"] == "7"
     assert float(custom["hilc.dt"]) == c.dt
@@ -260,22 +278,22 @@ def test_records_a_trial_that_reads_back_as_published(rig: tuple[Fake, Any, Path
     for topic, key in ((MOTOR, "motor"), (LOAD, "load")):
         got = sorted(
             (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, t, list(m.position))
-            for t, m in decoded[topic]
+            for t, m in decoded["/" + topic]
         )
         assert got == [(k * dt_ns, k * dt_ns, trial[key][:, k].tolist()) for k in range(n)]
-    torques = sorted((t, m.layout.dim[0].label, list(m.data)) for t, m in decoded[TORQUE])
+    torques = sorted((t, m.layout.dim[0].label, list(m.data)) for t, m in decoded["/" + TORQUE])
     assert torques == [(k * dt_ns, f"sample={k}", trial["torque"][:, k].tolist()) for k in range(n)]
-    truth = sorted((t, list(m.name), list(m.position)) for t, m in decoded[TRUTH])
+    truth = sorted((t, list(m.name), list(m.position)) for t, m in decoded["/" + TRUTH])
     assert truth[5] == (
         5 * dt_ns,
         ["joint1/motor", "joint1/load"],
         [trial["true_motor"][0, 5], trial["true_load"][0, 5]],
     )
-    ((t_next, next_msg),) = decoded[NEXT_TRIAL]
+    ((t_next, next_msg),) = decoded["/" + NEXT_TRIAL]
     assert t_next == 0
     assert next_msg.layout.dim[0].label == "trial=7"
     assert list(next_msg.data) == pack_feedforward(ff).data.tolist()
-    ((t_done, done_msg),) = decoded[DONE]
+    ((t_done, done_msg),) = decoded["/" + DONE]
     assert (t_done, done_msg.data) == ((n - 1) * dt_ns, n)
 
     # ... and read_trial returns the same arrays.
@@ -296,7 +314,7 @@ def test_timeout_closes_an_incomplete_bag_and_stop_closes_early(
     rig: tuple[Fake, Any, Path],
 ) -> None:
     from hilc_ros.bag import BagError, read_trial
-    from hilc_ros.messages import pack_feedforward
+    from hilc_ros.protocol import pack_feedforward
 
     fake, proc, bags = rig
     c = fake.common

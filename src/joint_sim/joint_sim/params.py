@@ -175,12 +175,6 @@ class SimParams:
         lo=0.0,
         hi=1e6,
     )
-    executor: str = param(
-        "events",
-        "rclpy executor of the node: events (rclpy.experimental.EventsExecutor, about 5x "
-        "less overhead per callback) or single_threaded (rclpy.executors)",
-        choices=("events", "single_threaded"),
-    )
     lockstep_subscribers: int = param(
         1,
         "lockstep: encoder subscribers that must be matched before start_trial is accepted "
@@ -194,9 +188,6 @@ class SimParams:
         "a cap lets slower subscribers such as a recorder keep up with KEEP_LAST 100",
         lo=0.0,
         hi=1e6,
-    )
-    diagnostics_period: float = param(
-        1.0, "wall time between /diagnostics messages during a trial [s]", lo=0.01, hi=3600.0
     )
     torque_limit: tuple[float, ...] = param(
         [5.0], "motor torque saturation |u| <= limit [N m] [E]", lo=0.0, hi=1e6, min_len=1

@@ -7,14 +7,15 @@ import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from hilc_core.config import ParameterFile
-from joint_sim.node_client import LockstepClient
+from hilc_experiment.orchestrate import find_executable
+from joint_sim.client import LockstepClient
 from joint_sim.params import SimParams
 from joint_sim.plant import JointSimulator
-from joint_sim_testing import EXE, ros_context, running_node
 from rclpy.context import Context
 
 pytestmark = pytest.mark.ros
@@ -37,22 +38,16 @@ joint_sim:
 
 
 @pytest.fixture(scope="module")
-def context() -> Iterator[Context]:
-    with ros_context() as ctx:
-        yield ctx
-
-
-@pytest.fixture(scope="module")
 def lockstep(
-    tmp_path_factory: pytest.TempPathFactory, context: Context
+    tmp_path_factory: pytest.TempPathFactory, ros_context: Context, ros_tools: Any
 ) -> Iterator[tuple[LockstepClient, Path]]:
     tmp = tmp_path_factory.mktemp("lockstep")
     config = tmp / "sim.yaml"
     config.write_text(LOCKSTEP_YAML)
-    with running_node(config, tmp / "node.log") as node:
-        client = LockstepClient(1, 0.001, context=context, name="test_lockstep_client")
+    with ros_tools.running_node("joint_sim", config, tmp / "node.log") as node:
+        client = LockstepClient(1, 0.001, context=ros_context, name="test_lockstep_client")
         try:
-            assert client.wait_for_sim(60.0), f"node not discovered:\n{node.output()}"
+            assert client.wait_for_sim(60.0), f"node not discovered:\n{node.log()}"
             yield client, config
         finally:
             client.destroy_node()
@@ -146,7 +141,7 @@ def test_invalid_config_exits_non_zero_naming_the_parameter(tmp_path: Path) -> N
     config = tmp_path / "bad.yaml"
     config.write_text("joint_sim:\n  ros__parameters:\n    spring_rig:\n      stiffness: [-5.0]\n")
     proc = subprocess.run(
-        [str(EXE), "--ros-args", "--params-file", str(config)],
+        [str(find_executable("joint_sim")), "--ros-args", "--params-file", str(config)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -159,12 +154,14 @@ def test_invalid_config_exits_non_zero_naming_the_parameter(tmp_path: Path) -> N
 
 
 def test_help_names_topics_services_and_parameters() -> None:
-    proc = subprocess.run([str(EXE), "--help"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [str(find_executable("joint_sim")), "--help"], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 0
     for needle in (
-        "/joint_sim/motor_encoder",
-        "/hilc/torque_command",
-        "/joint_sim/start_trial",
+        "joint_sim/motor_encoder",
+        "controller/torque_command",
+        "joint_sim/start_trial",
         "spring_rig.stiffness",
         "ros2 run joint_sim joint_sim --ros-args --params-file",
     ):

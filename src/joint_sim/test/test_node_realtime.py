@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import signal
 import time
-from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
-from joint_sim.node_client import LockstepClient
-from joint_sim_testing import ros_context, running_node
+from joint_sim.client import LockstepClient
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -19,24 +18,20 @@ from std_srvs.srv import Trigger
 pytestmark = pytest.mark.ros
 
 
-@pytest.fixture
-def context() -> Iterator[Context]:
-    with ros_context() as ctx:
-        yield ctx
-
-
 def test_realtime_mode_paces_the_trial_and_stops_on_sigterm(
-    tmp_path: Path, context: Context
+    tmp_path: Path, ros_context: Context, ros_tools: Any
 ) -> None:
     config = tmp_path / "rt.yaml"
     config.write_text(
         "/**:\n  ros__parameters:\n    trajectory:\n      duration: 0.5\n"
         "joint_sim:\n  ros__parameters:\n    mode: realtime\n"
     )
-    with running_node(config, tmp_path / "node.log", stop=signal.SIGTERM) as node:
-        client = LockstepClient(1, 0.001, context=context, record=False, name="test_rt_client")
+    with ros_tools.running_node(
+        "joint_sim", config, tmp_path / "node.log", stop=signal.SIGTERM
+    ) as node:
+        client = LockstepClient(1, 0.001, context=ros_context, record=False, name="test_rt_client")
         try:
-            assert client.wait_for_sim(60.0), node.output()
+            assert client.wait_for_sim(60.0), node.log()
             got = client.run_trial(np.full((1, 500), 0.05), timeout=60.0)
             end = time.monotonic() + 10.0
             while client.diagnostics.get("samples") != "500" and time.monotonic() < end:
@@ -51,11 +46,11 @@ def test_realtime_mode_paces_the_trial_and_stops_on_sigterm(
     # every tick either had a fresh command or counted one missing
     assert int(diag["missing_commands"]) <= 500
     assert int(diag["commands"]) + int(diag["ignored_commands"]) >= 1
-    assert "trial done" in node.output()
+    assert "trial done" in node.log()
 
 
 def test_lockstep_start_waits_for_a_controller_and_aborts_without_answers(
-    tmp_path: Path, context: Context
+    tmp_path: Path, ros_context: Context, ros_tools: Any
 ) -> None:
     config = tmp_path / "ls.yaml"
     config.write_text(
@@ -63,14 +58,14 @@ def test_lockstep_start_waits_for_a_controller_and_aborts_without_answers(
         "joint_sim:\n  ros__parameters:\n    lockstep_timeout: 0.5\n"
         "    lockstep_max_speed: 1.0\n"
     )
-    with running_node(config, tmp_path / "node.log") as node:
+    with ros_tools.running_node("joint_sim", config, tmp_path / "node.log") as node:
         # no controller yet: the start is refused (its sample 0 would be lost)
-        bare = Node("test_bare_caller", context=context)
-        executor = SingleThreadedExecutor(context=context)
+        bare = Node("test_bare_caller", context=ros_context)
+        executor = SingleThreadedExecutor(context=ros_context)
         executor.add_node(bare)
         try:
-            caller = bare.create_client(Trigger, "/joint_sim/start_trial")
-            assert caller.wait_for_service(timeout_sec=60.0), node.output()
+            caller = bare.create_client(Trigger, "joint_sim/start_trial")
+            assert caller.wait_for_service(timeout_sec=60.0), node.log()
             future = caller.call_async(Trigger.Request())
             executor.spin_until_future_complete(future, timeout_sec=30.0)
             refused = future.result()
@@ -80,9 +75,11 @@ def test_lockstep_start_waits_for_a_controller_and_aborts_without_answers(
         assert refused is not None
         assert not refused.success
         assert "readers not matched" in refused.message
-        client = LockstepClient(1, 0.001, context=context, record=False, name="test_mute_client")
+        client = LockstepClient(
+            1, 0.001, context=ros_context, record=False, name="test_mute_client"
+        )
         try:
-            assert client.wait_for_sim(60.0), node.output()
+            assert client.wait_for_sim(60.0), node.log()
             client.answering = False
             got = client.run_trial(np.zeros((1, 10)), timeout=30.0)
             end = time.monotonic() + 10.0
@@ -101,4 +98,4 @@ def test_lockstep_start_waits_for_a_controller_and_aborts_without_answers(
     assert again.done == 500
     # lockstep_max_speed 1: sample k is not published before k ms after the start
     assert again.wall_time >= 0.499
-    assert "aborting the trial" in node.output()
+    assert "aborting the trial" in node.log()

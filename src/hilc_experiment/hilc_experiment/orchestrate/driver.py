@@ -1,0 +1,439 @@
+"""The driver of the trial protocol (docs/PROTOCOL.md): an rclpy node of the orchestrator.
+
+For each trial i:
+
+1. wait until every node is *active* (its lifecycle state, ``<node>/get_state``), the
+   learner has published ``learner/next_trial`` for trial i and the controller holds
+   those arrays (``controller/armed_trial``);
+2. ``joint_sim/reset``, ``recorder/start``, ``joint_sim/start_trial`` (a refusal of what a
+   node cannot do *yet* is retried until the timeout);
+3. wait for ``recorder/trial_recorded`` (the bag of trial i), then for the learner's
+   ``learner/next_trial`` of trial i + 1.
+
+Every wait checks that the node processes are alive (a node that died is reported at
+once, by name, with the end of its log) and has a timeout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hilc_ros.protocol import MessageError, configure_ros_network, feedforward_trial_id, names
+from hilc_ros.protocol.qos import topic_profile
+
+from .processes import NodeProcess, RunError, stop_processes
+
+#: Default longest wait for one step (a node's service, a trial's bag, an update) [s].
+DEFAULT_TIMEOUT_S = 120.0
+_SPIN_PERIOD_S = 0.02
+#: Pause between the calls of a refused service [s].
+RETRY_PERIOD_S = 0.05
+#: Wait after the nodes first became active, before the first trial [s]. The graph shows
+#: an endpoint before every other participant has matched it; a lockstep sample 0 sent
+#: before a reader was matched is lost to it (joint_sim and the recorder also refuse to
+#: start until their own endpoints are matched; this covers the writers they cannot see).
+SETTLE_S = 1.0
+#: The lifecycle state a node must reach before a trial (lifecycle_msgs/State).
+ACTIVE = "active"
+
+
+@dataclass(frozen=True)
+class _RosHandles:
+    """The rclpy objects of the orchestrator's own node (private context)."""
+
+    rclpy: Any
+    context: Any
+    node: Any
+    executor: Any
+    clients: dict[str, Any]
+    states: dict[str, Any]
+    trigger: Any
+    get_state: Any
+    next_trial_type: Any
+
+
+class Orchestrator:
+    """The node processes and the rclpy node that drives them (a context manager).
+
+    :func:`hilc_experiment.orchestrate.run_trials` is the usual way to use it; tests and
+    tools that need to act between trials (restart a node, inspect the state) get it in
+    ``after_trial``.
+
+    Parameters
+    ----------
+    run_dir
+        The run directory (must exist, with ``params.yaml`` in it).
+    timeout_s
+        Longest wait for any one step [s].
+    nodes
+        The nodes to start.
+    n_samples
+        Samples of a trial; if given, a trial the simulator ends early is an error at once.
+    namespace
+        The graph's namespace (``/`` or e.g. ``/rig1``): the nodes are started in it and the
+        driver talks to them there.
+    """
+
+    def __init__(
+        self,
+        run_dir: Path,
+        timeout_s: float = DEFAULT_TIMEOUT_S,
+        nodes: Sequence[str] = names.NODES,
+        n_samples: int | None = None,
+        namespace: str = "/",
+    ) -> None:
+        self.run_dir = run_dir
+        self.params_file = run_dir / "params.yaml"
+        self.logs = run_dir / "logs"
+        self.timeout_s = timeout_s
+        self.namespace = namespace
+        env = configure_ros_network(env=dict(os.environ))
+        # Logs must be complete when a node is killed, and rcl's own log files belong to
+        # the run, not to ~/.ros.
+        env["PYTHONUNBUFFERED"] = "1"
+        env["ROS_LOG_DIR"] = str(self.logs / "ros")
+        self.env = env
+        self._ros_args = [] if namespace in ("", "/") else ["-r", f"__ns:={namespace}"]
+        self.processes = {
+            name: NodeProcess(
+                name, self.params_file, self.logs / f"{name}.log", env, self._ros_args
+            )
+            for name in nodes
+        }
+        #: Processes replaced by :meth:`restart`, with the exit code they were stopped with.
+        self.replaced: list[tuple[NodeProcess, int]] = []
+        self.next_trial_id: int | None = None
+        self.recorded: list[str] = []
+        #: The trial whose arrays the controller holds for its next trial start.
+        self.armed_trial: int | None = None
+        self.n_samples = n_samples
+        #: The sample counts of every joint_sim/trial_done received.
+        self.trial_done: list[int] = []
+        self._settled = False
+        #: When the last trial was started (the nodes ready, before the reset) [monotonic s].
+        self.trial_started = time.monotonic()
+        self._handles: _RosHandles | None = None
+
+    # -- life cycle
+    def __enter__(self) -> Orchestrator:
+        try:
+            self._open_ros()
+            for p in self.processes.values():
+                p.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _open_ros(self) -> None:
+        # DDS reads these variables when its context starts, so before rclpy.init.
+        configure_ros_network()
+        import rclpy
+        from lifecycle_msgs.srv import GetState
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import Float64MultiArray, String, UInt32
+        from std_srvs.srv import Trigger
+
+        context = Context()
+        # No rclpy signal handlers: Ctrl-C must raise KeyboardInterrupt here, so that the
+        # nodes are stopped in order (and an embedding process keeps its own handlers).
+        rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node(
+            f"run_trials_{os.getpid()}",
+            context=context,
+            namespace=self.namespace if self.namespace not in ("", "/") else None,
+        )
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        node.create_subscription(
+            Float64MultiArray, names.NEXT_TRIAL, self._on_next, topic_profile(names.NEXT_TRIAL)
+        )
+        # VOLATILE readers match latched writers too; this node exists before the first
+        # bag, so it misses none.
+        events = topic_profile(names.TRIAL_DONE)
+        node.create_subscription(String, names.TRIAL_RECORDED, self._on_recorded, events)
+        node.create_subscription(
+            UInt32, names.ARMED_TRIAL, self._on_armed, topic_profile(names.ARMED_TRIAL)
+        )
+        node.create_subscription(UInt32, names.TRIAL_DONE, self._on_trial_done, events)
+        clients = {
+            s: node.create_client(Trigger, s)
+            for s in (names.RESET, names.START_TRIAL, names.RECORD_START)
+        }
+        states = {n: node.create_client(GetState, f"{n}/get_state") for n in self.processes}
+        self._handles = _RosHandles(
+            rclpy, context, node, executor, clients, states, Trigger, GetState, Float64MultiArray
+        )
+
+    def close(self) -> dict[str, tuple[int, str]]:
+        """Stop the nodes and the rclpy node (idempotent); name -> (code, how)."""
+        result = stop_processes(list(self.processes.values()))
+        if self._handles is not None:
+            ros, self._handles = self._handles, None
+            ros.executor.shutdown(timeout_sec=1.0)
+            ros.node.destroy_node()
+            ros.rclpy.try_shutdown(context=ros.context)
+        return result
+
+    @property
+    def ros(self) -> _RosHandles:
+        """The rclpy objects of the driver node (RunError outside the ``with`` block)."""
+        if self._handles is None:
+            raise RunError("the orchestrator is not running (use it in a with block)")
+        return self._handles
+
+    # -- callbacks
+    def _on_next(self, msg: Any) -> None:
+        with contextlib.suppress(MessageError):
+            self.next_trial_id = feedforward_trial_id(msg)
+
+    def _on_recorded(self, msg: Any) -> None:
+        self.recorded.append(msg.data)
+
+    def _on_trial_done(self, msg: Any) -> None:
+        self.trial_done.append(int(msg.data))
+
+    def _on_armed(self, msg: Any) -> None:
+        self.armed_trial = int(msg.data)
+
+    # -- waiting
+    def check_nodes(self, doing: str) -> None:
+        """Raise RunError if a node process has exited."""
+        for p in self.processes.values():
+            code = p.poll()
+            if code is not None:
+                raise RunError(f"while {doing}: {p.describe_exit(code)}")
+
+    def spin_until(
+        self, done: Callable[[], bool], doing: str, timeout_s: float | None = None, log: str = ""
+    ) -> None:
+        """Spin until ``done()``; RunError on a timeout or a node's death.
+
+        Parameters
+        ----------
+        done
+            The condition.
+        doing
+            What is awaited (for the messages).
+        timeout_s
+            Longest wait (default: the orchestrator's).
+        log
+            A node whose log tail the timeout message shows.
+        """
+        executor = self.ros.executor
+        limit = self.timeout_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + limit
+        while not done():
+            self.check_nodes(doing)
+            if time.monotonic() > deadline:
+                hint = ""
+                if log in self.processes:
+                    p = self.processes[log]
+                    tail = p.log_tail().replace("\n", "\n    ")
+                    hint = f"; see {p.log_path}:\n    {tail}"
+                raise RunError(f"timed out after {limit:g} s while {doing}{hint}")
+            executor.spin_once(timeout_sec=_SPIN_PERIOD_S)
+
+    def spin_for(self, seconds: float, doing: str) -> None:
+        """Spin (and watch the nodes) for ``seconds``."""
+        end = time.monotonic() + seconds
+        self.spin_until(lambda: time.monotonic() >= end, doing)
+
+    def _result(self, client: Any, request: Any, doing: str, log: str) -> Any:
+        self.spin_until(client.service_is_ready, f"waiting for {doing}", log=log)
+        future = client.call_async(request)
+        self.spin_until(future.done, doing, log=log)
+        return future.result()
+
+    def call(self, service: str) -> str:
+        """Call a std_srvs/Trigger service of the graph until it accepts; its message.
+
+        A refusal is retried (every :data:`RETRY_PERIOD_S`) until the timeout: the nodes
+        refuse what they cannot do *yet* (the recorder before the latched arrays reached
+        it, the simulator while a trial is still closing), and a call has no effect when
+        refused. RunError with the last refusal if it never accepts.
+        """
+        client = self.ros.clients[service]
+        owner = service.split("/")[0]
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            response = self._result(client, self.ros.trigger.Request(), f"calling {service}", owner)
+            if response is not None and response.success:
+                return str(response.message)
+            why = "no response" if response is None else response.message
+            if time.monotonic() > deadline:
+                raise RunError(f"{service} refused for {self.timeout_s:g} s; last: {why}")
+            self.spin_for(RETRY_PERIOD_S, f"retrying {service} ({why})")
+
+    def lifecycle_state(self, node: str) -> str:
+        """The lifecycle state of ``node`` (``unconfigured``, ``inactive``, ``active``...)."""
+        response = self._result(
+            self.ros.states[node], self.ros.get_state.Request(), f"{node}/get_state", node
+        )
+        return str(response.current_state.label)
+
+    def wait_active(self) -> None:
+        """Wait until every node process reports the lifecycle state ``active``."""
+        for name in self.processes:
+
+            def active(name: str = name) -> bool:
+                return self.lifecycle_state(name) == ACTIVE
+
+            self.spin_until(active, f"waiting for {name} to be active", log=name)
+
+    def wait_for_next_trial(self, trial_id: int, fresh: bool = False) -> None:
+        """Wait until the learner has published the arrays of ``trial_id``.
+
+        Parameters
+        ----------
+        trial_id
+            The awaited trial.
+        fresh
+            Listen with a new subscription (after the learner was restarted: the latched
+            message of the old process must not count as the new one's).
+        """
+        doing = f"waiting for the learner's arrays of trial {trial_id}"
+        if not fresh:
+            self.spin_until(lambda: self.next_trial_id == trial_id, doing, log="learner")
+            return
+        seen: list[int] = []
+
+        def on_message(msg: Any) -> None:
+            with contextlib.suppress(MessageError):
+                seen.append(feedforward_trial_id(msg))
+
+        node = self.ros.node
+        sub = node.create_subscription(
+            self.ros.next_trial_type, names.NEXT_TRIAL, on_message, topic_profile(names.NEXT_TRIAL)
+        )
+        try:
+            self.spin_until(lambda: trial_id in seen, doing, log="learner")
+        finally:
+            node.destroy_subscription(sub)
+
+    def wait_until_ready(self, trial_id: int) -> None:
+        """Wait until trial ``trial_id`` can start.
+
+        Every node is active, the learner has published its arrays and the controller
+        holds them (``controller/armed_trial``).
+        """
+        if not self._settled:
+            self.wait_active()
+        self.wait_for_next_trial(trial_id)
+        if names.CONTROLLER in self.processes:
+            self.spin_until(
+                lambda: self.armed_trial == trial_id,
+                f"waiting for the controller to hold the arrays of trial {trial_id} "
+                f"(it holds those of trial {self.armed_trial})",
+                log="controller",
+            )
+        if not self._settled:
+            self.spin_for(SETTLE_S, "letting the nodes' topics match")
+            self._settled = True
+
+    def run_trial(self, trial_id: int) -> str:
+        """Run trial ``trial_id`` (its arrays published) to the learner's next arrays.
+
+        Returns
+        -------
+        str
+            The trial's bag.
+        """
+        self.wait_until_ready(trial_id)
+        self.trial_started = time.monotonic()
+        before = len(self.recorded)
+        done_before = len(self.trial_done)
+        learner = self.processes.get(names.LEARNER)
+        offset = 0 if learner is None else learner.log_size()
+        self.call(names.RESET)
+        recording = self.call(names.RECORD_START)
+        # The recorder names the trial it records (that of the arrays it holds): another
+        # trial here would be a bag under the wrong id.
+        if f"recording trial {trial_id} " not in f"{recording} ":
+            raise RunError(
+                f"{names.RECORD_START}: expected to record trial {trial_id}: {recording}"
+            )
+        self.call(names.START_TRIAL)
+
+        def recorded() -> bool:
+            ended = self.trial_done[done_before:]
+            if self.n_samples is not None and ended and ended[0] < self.n_samples:
+                sim = self.processes[names.JOINT_SIM]
+                tail = sim.log_tail(4).replace("\n", "\n    ")
+                raise RunError(
+                    f"joint_sim ended trial {trial_id} after {ended[0]} of {self.n_samples} "
+                    f"samples; see {sim.log_path}:\n    {tail}"
+                )
+            return len(self.recorded) > before
+
+        self.spin_until(recorded, f"waiting for the bag of trial {trial_id}", log="recorder")
+        bag = self.recorded[-1]
+        if learner is None:
+            self.wait_for_next_trial(trial_id + 1)
+            return bag
+        # A bag the learner refuses never yields the next arrays: its log line (written by
+        # hilc_ros.learner.node) ends the wait at once with the reason, not at the timeout.
+        refused = f"cannot learn from {bag}"
+
+        def done() -> bool:
+            if self.next_trial_id == trial_id + 1:
+                return True
+            line = learner.find_in_log(refused, offset)
+            if line is not None:
+                raise RunError(f"the learner refused the bag of trial {trial_id}: {line}")
+            return False
+
+        self.spin_until(
+            done, f"waiting for the learner's arrays of trial {trial_id + 1}", log="learner"
+        )
+        return bag
+
+    def restart(self, name: str, sig: int = signal.SIGKILL) -> int:
+        """Stop node ``name`` with ``sig`` and start it again; its old exit code.
+
+        After restarting the learner, waits until the new process has published the
+        arrays of the awaited trial (it loaded the persisted state).
+        """
+        old = self.processes[name]
+        old.send(sig)
+        code = old.wait(self.timeout_s)
+        if code is None:
+            code = old.kill()
+        self.replaced.append((old, code))
+        self._settled = False
+        new = NodeProcess(name, self.params_file, old.log_path, self.env, self._ros_args)
+        self.processes[name] = new
+        new.start()
+        if name == names.LEARNER and self.next_trial_id is not None:
+            self.wait_for_next_trial(self.next_trial_id, fresh=True)
+        return code
+
+
+def write_summary(path: Path, data: Mapping[str, Any]) -> None:
+    """Write a JSON summary atomically (a reader never sees half a file)."""
+    import json
+
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+__all__ = [
+    "DEFAULT_TIMEOUT_S",
+    "RETRY_PERIOD_S",
+    "SETTLE_S",
+    "Orchestrator",
+    "write_summary",
+]

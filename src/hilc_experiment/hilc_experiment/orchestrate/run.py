@@ -1,0 +1,388 @@
+"""``run_trials``: an initial trial and N learning iterations through the node graph.
+
+:func:`run_trials` starts the four nodes (``joint_sim``, ``controller``, ``recorder``,
+``learner``) as processes with one effective parameter file, then drives the trial
+protocol (:class:`~hilc_experiment.orchestrate.driver.Orchestrator`) trial after trial.
+On the end, an error, a timeout or Ctrl-C the nodes are stopped (SIGINT, then SIGTERM,
+then SIGKILL after grace periods) and their exit codes checked: a node that did not exit
+cleanly is an error naming its log.
+
+A run directory holds::
+
+    params.yaml      the effective parameter file every node was started with
+    bags/            one bag per trial (the recorder's output_dir)
+    learner/         the learner's persisted state and metrics.jsonl (its state_dir)
+    logs/            <node>.log: stdout and stderr of each node; ros/: rcl's log files
+    metrics.json     the per-trial metrics as a list, plus setting, config, wall time
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hilc_core.config import ConfigError
+from hilc_core.ilc import parse_setting
+from hilc_core.metrics import TrialMetrics
+from hilc_ros.learner.state import DEFAULT_METRICS_FILE, read_metrics
+from hilc_ros.protocol import configure_ros_network, names
+
+from ..config import HilcConfig, default_config_path
+from .driver import DEFAULT_TIMEOUT_S, Orchestrator, write_summary
+from .processes import RunError
+
+MODES = ("lockstep", "realtime")
+
+
+def effective_config(
+    config: HilcConfig,
+    setting: str,
+    run_dir: Path,
+    mode: str = "lockstep",
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+) -> HilcConfig:
+    """The configuration of a run: ``config``, then ``overrides``, then the run's own.
+
+    Parameters
+    ----------
+    config
+        The hilc configuration.
+    setting
+        The ILC setting (key or paper name).
+    run_dir
+        The run directory (bags, state and metrics go under it).
+    mode
+        ``lockstep`` or ``realtime`` (joint_sim's and the controller's ``mode``).
+    overrides
+        Section name (``/**``, ``joint_sim``, ``controller``, ``recorder``, ``learner``)
+        -> its parameters to change, nested or dotted
+        (``{"learner": {"ilc.q_cutoff_hz": 20.0}}``).
+
+    Returns
+    -------
+    HilcConfig
+        Validated. The run's own values win over ``overrides``: the learner's
+        ``ilc.setting``, state_dir and metrics_file, the recorder's output_dir, the mode.
+
+    Raises
+    ------
+    ConfigError
+        If the setting or mode is unknown, or any section is invalid (checked here, so that
+        nothing starts with a bad file).
+    """
+    if mode not in MODES:
+        raise ConfigError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+    key = parse_setting(setting).key
+    own: dict[str, Mapping[str, Any]] = {
+        # the controller and the recorder must both be matched before sample 0
+        names.JOINT_SIM: {"mode": mode, "lockstep_subscribers": 2},
+        names.CONTROLLER: {"mode": mode},
+        names.RECORDER: {"output_dir": str(run_dir / "bags")},
+        names.LEARNER: {
+            "state_dir": str(run_dir / "learner"),
+            "metrics_file": str(run_dir / "learner" / DEFAULT_METRICS_FILE),
+            "ilc": {"setting": key},
+        },
+    }
+    return config.updated(overrides or {}).updated(own)
+
+
+@dataclass(frozen=True)
+class TrialReport:
+    """One finished trial, as the progress callback receives it (``str()``: one line).
+
+    Attributes
+    ----------
+    trial_id
+        The trial.
+    metrics
+        The learner's metrics of the trial and its update.
+    elapsed_s
+        Wall time from the trial's start (the nodes ready, the plant reset) to the
+        learner's next arrays [s].
+    bag
+        The trial's bag.
+    """
+
+    trial_id: int
+    metrics: TrialMetrics
+    elapsed_s: float
+    bag: str
+
+    def __str__(self) -> str:
+        m = self.metrics
+        rms = "/".join(f"{v:.3e}" for v in m.load_rms)
+        peak = "/".join(f"{v:.3e}" for v in m.load_max)
+        return f"trial {self.trial_id}: load RMS {rms} rad, max {peak} rad ({self.elapsed_s:.1f} s)"
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What :func:`run_trials` did.
+
+    Attributes
+    ----------
+    run_dir
+        The run directory.
+    config
+        The parameter file the run started from.
+    params_file
+        The effective parameter file (``run_dir/params.yaml``).
+    setting
+        The ILC setting's key (``refilc_l+trqilc_l``).
+    mode
+        ``lockstep`` or ``realtime``.
+    iterations
+        Learning iterations (trials 0 .. iterations were run).
+    trials
+        One report per trial, in order.
+    bags
+        The trials' bags, in order.
+    state_dir
+        The learner's state directory.
+    metrics_file
+        ``run_dir/metrics.json``.
+    wall_time_s
+        Wall time of the whole run, start of the nodes to their exit [s].
+    exit_codes
+        Exit code of each node process at the end (0: clean).
+    """
+
+    run_dir: Path
+    config: Path
+    params_file: Path
+    setting: str
+    mode: str
+    iterations: int
+    trials: tuple[TrialReport, ...]
+    bags: tuple[Path, ...]
+    state_dir: Path
+    metrics_file: Path
+    wall_time_s: float
+    exit_codes: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def metrics(self) -> tuple[TrialMetrics, ...]:
+        """The learner's metrics of each trial, in order."""
+        return tuple(t.metrics for t in self.trials)
+
+
+def _summary_json(
+    config: Path,
+    setting: str,
+    mode: str,
+    iterations: int,
+    trials: Sequence[TrialReport],
+    wall_time_s: float,
+    error: str | None,
+) -> dict[str, Any]:
+    return {
+        "setting": setting,
+        "setting_name": parse_setting(setting).name,
+        "config": str(config),
+        "mode": mode,
+        "iterations": iterations,
+        "complete": error is None and len(trials) == iterations + 1,
+        "error": error,
+        "wall_time_s": wall_time_s,
+        "trials": [{**t.metrics.to_dict(), "elapsed_s": t.elapsed_s, "bag": t.bag} for t in trials],
+    }
+
+
+def _prepare_run_dir(run_dir: Path) -> None:
+    for sub, what in (("learner/state.json", "a learner state"), ("bags", "bags")):
+        path = run_dir / sub
+        if path.exists() and (path.is_file() or any(path.iterdir())):
+            raise ConfigError(
+                f"{run_dir}: already holds {what} ({path}); choose a new run directory"
+            )
+    for sub in ("bags", "learner", "logs"):
+        (run_dir / sub).mkdir(parents=True, exist_ok=True)
+
+
+def run_trials(
+    config: Path,
+    setting: str,
+    iterations: int,
+    run_dir: Path,
+    mode: str = "lockstep",
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    progress: Callable[[TrialReport], None] | None = None,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    after_trial: Callable[[int, Orchestrator], None] | None = None,
+    namespace: str = "/",
+) -> RunSummary:
+    """Run trial 0 and ``iterations`` learning iterations through the node graph.
+
+    Parameters
+    ----------
+    config
+        The hilc parameter file.
+    setting
+        The ILC setting (``refilc_l+trqilc_l`` or ``RefILC(L)+TrqILC(L)``).
+    iterations
+        Learning iterations; trials 0 .. ``iterations`` are run.
+    run_dir
+        The run directory (created; must not hold a previous run's bags or state).
+    mode
+        ``lockstep`` (deterministic) or ``realtime``.
+    overrides
+        Section -> parameters to change (see :func:`effective_params`).
+    progress
+        Called after each trial with its :class:`TrialReport` (``str()`` is one line).
+    timeout_s
+        Longest wait for any one step [s].
+    after_trial
+        Called after each trial's update with the trial id and the orchestrator (e.g. to
+        restart a node between trials).
+    namespace
+        The graph's namespace (``/``, or e.g. ``/rig1`` for one of several rigs).
+
+    Returns
+    -------
+    RunSummary
+        What ran, the metrics of each trial, where everything is.
+
+    Raises
+    ------
+    ConfigError
+        If the configuration, setting or mode is invalid, or ``run_dir`` holds a run.
+    RunError
+        If a node died or exited non-zero, a call was refused or a step timed out. The
+        nodes are stopped first and ``run_dir/metrics.json`` records the trials done.
+    """
+    config = Path(config).resolve()
+    run_dir = Path(run_dir).resolve()
+    if iterations < 0:
+        raise ConfigError(f"iterations: expected an integer >= 0, got {iterations}")
+    key = parse_setting(setting).key
+    _prepare_run_dir(run_dir)
+    run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
+    params_file = run_config.write(
+        run_dir / "params.yaml", f"effective parameters of this run (from {config})"
+    )
+    metrics_jsonl = run_dir / "learner" / DEFAULT_METRICS_FILE
+    summary_path = run_dir / "metrics.json"
+    trials: list[TrialReport] = []
+    started = time.monotonic()
+    error: str | None = None
+    exit_codes: dict[str, int] = {}
+    orchestrator = Orchestrator(
+        run_dir, timeout_s, n_samples=run_config.common.n_samples, namespace=namespace
+    )
+    try:
+        with orchestrator:
+            for i in range(iterations + 1):
+                bag = orchestrator.run_trial(i)
+                found = [m for m in read_metrics(metrics_jsonl) if m.trial_id == i]
+                if not found:
+                    raise RunError(f"the learner published trial {i + 1} but no metrics of {i}")
+                report = TrialReport(
+                    i, found[-1], time.monotonic() - orchestrator.trial_started, bag
+                )
+                trials.append(report)
+                if progress is not None:
+                    progress(report)
+                write_summary(
+                    summary_path,
+                    _summary_json(
+                        config, key, mode, iterations, trials, time.monotonic() - started, None
+                    ),
+                )
+                if after_trial is not None:
+                    after_trial(i, orchestrator)
+            stopped = orchestrator.close()
+        exit_codes = {name: code for name, (code, _how) in stopped.items()}
+        problems = [
+            orchestrator.processes[name].describe_exit(code)
+            + ("" if how in ("SIGINT", "exited") else f" (did not stop on SIGINT; sent {how})")
+            for name, (code, how) in stopped.items()
+            if code != 0 or how not in ("SIGINT", "exited")
+        ]
+        if problems:
+            raise RunError("a node did not exit cleanly:\n" + "\n".join(problems))
+    except BaseException as exc:
+        error = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
+        raise
+    finally:
+        write_summary(
+            summary_path,
+            _summary_json(config, key, mode, iterations, trials, time.monotonic() - started, error),
+        )
+    return RunSummary(
+        run_dir=run_dir,
+        config=config,
+        params_file=params_file,
+        setting=key,
+        mode=mode,
+        iterations=iterations,
+        trials=tuple(trials),
+        bags=tuple(Path(t.bag) for t in trials),
+        state_dir=run_dir / "learner",
+        metrics_file=summary_path,
+        wall_time_s=time.monotonic() - started,
+        exit_codes=exit_codes,
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The ``run_trials`` CLI; returns the exit code (2: bad configuration, 1: run failed)."""
+    parser = argparse.ArgumentParser(
+        prog="run_trials",
+        description=(
+            "Run an initial trial and N learning iterations of one ILC setting through the "
+            "hilc node graph (joint_sim, controller, recorder, learner as processes)."
+        ),
+        epilog=(
+            "The run directory receives params.yaml, bags/, learner/ (state, metrics.jsonl),\n"
+            "logs/<node>.log and metrics.json.\n\n"
+            "example:\n  run_trials --config config/hilc.yaml --setting refilc_l+trqilc_l "
+            "--iterations 10 --run-dir runs/demo"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--config", type=Path, default=None, help="parameter file (default: the installed one)"
+    )
+    parser.add_argument("--setting", default="refilc_l+trqilc_l", help="ILC setting")
+    parser.add_argument("--iterations", type=int, default=10, help="learning iterations")
+    parser.add_argument("--run-dir", type=Path, required=True, help="a new run directory")
+    parser.add_argument("--mode", choices=MODES, default="lockstep")
+    parser.add_argument(
+        "--namespace", default="/", help="the graph's namespace, e.g. /rig1 (default /)"
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="longest wait for a step [s]"
+    )
+    args = parser.parse_args(argv)
+    configure_ros_network()
+    try:
+        summary = run_trials(
+            args.config or default_config_path(),
+            args.setting,
+            args.iterations,
+            args.run_dir,
+            mode=args.mode,
+            progress=lambda report: print(report, flush=True),
+            timeout_s=args.timeout,
+            namespace=args.namespace,
+        )
+    except ConfigError as exc:
+        print(f"run_trials: invalid configuration: {exc}", file=sys.stderr)
+        return 2
+    except RunError as exc:
+        print(f"run_trials: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("run_trials: interrupted; nodes stopped", file=sys.stderr)
+        return 130
+    print(
+        f"{summary.setting}: {len(summary.trials)} trials in {summary.wall_time_s:.1f} s; "
+        f"results in {summary.run_dir}"
+    )
+    return 0

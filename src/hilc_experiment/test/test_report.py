@@ -1,0 +1,64 @@
+"""The report's figures: Fig. 6's analogue from the convergence analysis."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hilc_core.convergence import (
+    UncertaintyResult,
+    beta_curves,
+    loop_response,
+    uncertainty_analysis,
+)
+from hilc_core.ilc import Variant
+from hilc_core.models import perturbed
+from hilc_core.params import CommonParams
+from hilc_core.qfilter import design_q
+from hilc_experiment.report import plot_fig6
+from matplotlib.figure import Figure
+
+COMMON = CommonParams()
+DT = COMMON.dt
+NOMINAL = COMMON.model
+#: 15 % off in a direction that moves the (anti-)resonances up (as the convergence tests)
+TRUE_15 = perturbed(NOMINAL, 0.15, {"kj": 1.0, "jl": -1.0})
+VARIANTS: tuple[Variant, ...] = ("L", "M")
+
+
+@pytest.fixture(scope="module")
+def grid50() -> dict[Variant, UncertaintyResult]:
+    """A +-50 % grid (64 corners + 8 random plants), as Fig. 6."""
+    return uncertainty_analysis(COMMON, magnitude=0.5, n_random=8)
+
+
+def test_fig6_plot(grid50: dict[Variant, UncertaintyResult], tmp_path: Path) -> None:
+    f = grid50["L"].freq_hz
+    highlight = [
+        (
+            f"15 % ({v})",
+            beta_curves(
+                loop_response(TRUE_15, COMMON.feedback, DT, f),
+                loop_response(NOMINAL, COMMON.feedback, DT, f),
+                design_q(30.0, 4, DT).frequency_response(f),
+                design_q(30.0, 4, DT).frequency_response(f),
+                v,
+            ),
+        )
+        for v in VARIANTS
+    ]
+    path = tmp_path / "fig6.png"
+    fig = plot_fig6(
+        grid50, highlight, q=design_q(30.0, 4, DT).frequency_response(f), path=path, dpi=50
+    )
+    assert isinstance(fig, Figure)
+    assert len(fig.axes) == 4
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for ax in fig.axes:
+        assert ax.get_xscale() == "log"
+        assert any(np.allclose(line.get_ydata(), 0.0) for line in ax.get_lines())  # 0 dB
+        # the x axis is in rad/s: the grid's first frequency times 2 pi
+        assert min(np.min(line.get_xdata()) for line in ax.get_lines()[:1]) == pytest.approx(
+            2 * np.pi * f[0]
+        )

@@ -1,0 +1,458 @@
+"""Reading trial bags: every signal aligned by sample index, every gap reported.
+
+:func:`read_trial` (the learner, the replay, the report) deserializes with rclpy and
+parses layouts only through :mod:`hilc_ros.protocol`; it aligns every signal by sample
+index, reports missing and duplicated samples per topic, and raises :class:`BagError`
+with a message that says what is wrong. It opens the bag read-only and never changes it.
+The trial id comes from the recorded ``learner/next_trial`` itself, so a bag copied
+without its custom data (rosbag2 version 8, other tools) still reads.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from hilc_core.ilc import Feedforward, TrialData
+from hilc_core.types import FloatArray
+from rclpy.serialization import deserialize_message
+from rosbags.rosbag2 import Reader, ReaderError
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, UInt32
+
+from ..protocol import MessageError, names, stamps
+from ..protocol.messages import answered_sample, unpack_feedforward
+from .errors import BagError
+from .layout import KEY_DT, KEY_N_SAMPLES, KEY_NAMESPACE, KEY_TRIAL_ID, resolve
+from .writer import Values
+
+
+@dataclass(frozen=True)
+class TopicAlignment:
+    """How one topic's messages mapped onto the trial's samples.
+
+    Attributes
+    ----------
+    topic
+        The topic.
+    messages
+        Messages read.
+    missing
+        Sample indices without a message.
+    duplicated
+        Sample indices with more than one (identical) message.
+    unlabeled
+        Torque commands without a ``sample=<k>`` label (watchdog zeros), not aligned.
+    """
+
+    topic: str
+    messages: int
+    missing: tuple[int, ...] = ()
+    duplicated: tuple[int, ...] = ()
+    unlabeled: int = 0
+
+
+@dataclass(frozen=True)
+class AlignmentReport:
+    """Missing and duplicated samples of every per-sample topic of a bag."""
+
+    topics: tuple[TopicAlignment, ...]
+
+    def __getitem__(self, topic: str) -> TopicAlignment:
+        for t in self.topics:
+            if t.topic == topic:
+                return t
+        raise KeyError(topic)
+
+    @property
+    def n_missing(self) -> int:
+        """Missing samples over all topics."""
+        return sum(len(t.missing) for t in self.topics)
+
+    @property
+    def n_duplicated(self) -> int:
+        """Duplicated samples over all topics."""
+        return sum(len(t.duplicated) for t in self.topics)
+
+    def summary(self) -> str:
+        """One line per topic with something to report ('' if none)."""
+        lines = []
+        for t in self.topics:
+            parts = []
+            if t.missing:
+                parts.append(f"{len(t.missing)} missing (first {t.missing[0]})")
+            if t.duplicated:
+                parts.append(f"{len(t.duplicated)} duplicated (first {t.duplicated[0]})")
+            if t.unlabeled:
+                parts.append(f"{t.unlabeled} unlabeled")
+            if parts:
+                lines.append(f"{t.topic}: {', '.join(parts)}")
+        return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class RecordedTrial:
+    """One trial as read from its bag.
+
+    Attributes
+    ----------
+    path
+        The bag directory.
+    trial_id
+        The trial's id (from the recorded ``/hilc/next_trial``).
+    data
+        Measured motor and load angles [rad] and commanded torque [N m], each
+        ``(n_joints, n_samples)``, column k = sample k.
+    feedforward
+        The arrays the trial ran with.
+    true_motor, true_load
+        Ground truth angles [rad] ``(n_joints, n_samples)`` (NaN where a sample is
+        missing), or None if the bag has none.
+    alignment
+        Missing and duplicated samples per topic.
+    trial_done
+        The ``trial_done`` count, or None if the bag has none.
+    custom_data
+        The bag's custom metadata.
+    """
+
+    path: Path
+    trial_id: int
+    data: TrialData
+    feedforward: Feedforward
+    true_motor: FloatArray | None
+    true_load: FloatArray | None
+    alignment: AlignmentReport
+    trial_done: int | None = None
+    custom_data: Mapping[str, str] = field(default_factory=dict)
+
+
+class _Signal:
+    """One per-sample signal being aligned: values by sample index, duplicates checked."""
+
+    def __init__(self, path: Path, topic: str, rows: int, n_samples: int) -> None:
+        self.path, self.topic = path, topic
+        self.values = np.full((rows, n_samples), np.nan)
+        self.seen = np.zeros(n_samples, dtype=bool)
+        self.duplicated: set[int] = set()
+        self.messages = 0
+        self.unlabeled = 0
+
+    def put(self, k: int, values: Values) -> None:
+        self.messages += 1
+        n = self.seen.size
+        if not 0 <= k < n:
+            raise BagError(
+                f"{self.path}: {self.topic} has sample {k}, outside the trial's 0..{n - 1}: "
+                f"the bag holds a trial of another length (n_samples = {n} expected; "
+                "check trajectory.duration and dt)"
+            )
+        column = np.asarray(values, dtype=float)
+        if column.size != self.values.shape[0]:
+            raise BagError(
+                f"{self.path}: {self.topic} sample {k}: expected {self.values.shape[0]} "
+                f"value(s), got {column.size}"
+            )
+        if self.seen[k]:
+            # Compare bit patterns so that a repeated NaN counts as the same value.
+            if column.tobytes() != self.values[:, k].tobytes():
+                raise BagError(
+                    f"{self.path}: {self.topic} sample {k} is recorded twice with different "
+                    f"values ({self.values[:, k].tolist()} and {column.tolist()})"
+                )
+            self.duplicated.add(k)
+            return
+        self.values[:, k] = column
+        self.seen[k] = True
+
+    def count_unlabeled(self) -> None:
+        self.messages += 1
+        self.unlabeled += 1
+
+    def missing(self) -> tuple[int, ...]:
+        return tuple(int(k) for k in np.flatnonzero(~self.seen))
+
+    def alignment(self) -> TopicAlignment:
+        return TopicAlignment(
+            self.topic,
+            self.messages,
+            self.missing(),
+            tuple(sorted(self.duplicated)),
+            self.unlabeled,
+        )
+
+
+def read_metadata(path: str | Path) -> dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` of a bag's ``metadata.yaml``.
+
+    Raises
+    ------
+    BagError
+        If the directory or its metadata is missing or unreadable.
+    """
+    path = Path(path)
+    meta = path / "metadata.yaml"
+    if not path.is_dir():
+        raise BagError(f"{path}: no such bag directory")
+    try:
+        doc = yaml.safe_load(meta.read_text())
+    except FileNotFoundError:
+        raise BagError(f"{path}: not a rosbag2 bag (no metadata.yaml)") from None
+    except (OSError, yaml.YAMLError) as exc:
+        raise BagError(f"{path}: cannot read metadata.yaml ({exc})") from None
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(f"{path}: metadata.yaml has no rosbag2_bagfile_information")
+    return info
+
+
+def _custom_data(path: Path, info: Mapping[str, Any]) -> dict[str, str]:
+    custom = info.get("custom_data") or {}
+    if not isinstance(custom, dict):
+        raise BagError(f"{path}: metadata.yaml custom_data is not a mapping")
+    return {str(k): str(v) for k, v in custom.items()}
+
+
+def _check_custom(path: Path, custom: Mapping[str, str], n_samples: int, dt: float) -> None:
+    """Refuse a bag whose recorded sample time or length differs from the caller's."""
+    if KEY_DT in custom:
+        try:
+            recorded = float(custom[KEY_DT])
+        except ValueError:
+            raise BagError(f"{path}: custom data {KEY_DT} is not a number") from None
+        if not math.isclose(recorded, dt, rel_tol=1e-12, abs_tol=0.0):
+            raise BagError(f"{path}: recorded with sample time {recorded} s, expected {dt} s")
+    if KEY_N_SAMPLES in custom and custom[KEY_N_SAMPLES] != str(n_samples):
+        raise BagError(
+            f"{path}: recorded a trial of {custom[KEY_N_SAMPLES]} samples, expected "
+            f"{n_samples} (arrays of the wrong length)"
+        )
+
+
+def _namespace(custom: Mapping[str, str], topics: list[str]) -> str:
+    """The graph's namespace: the custom data's, else inferred from the motor encoder."""
+    if KEY_NAMESPACE in custom:
+        return custom[KEY_NAMESPACE]
+    suffix = "/" + names.MOTOR_ENCODER
+    for topic in topics:
+        if topic.endswith(suffix):
+            return topic[: -len(suffix)] or "/"
+    return "/"
+
+
+def _messages(path: Path, custom: Mapping[str, str]) -> Iterator[tuple[str, int, bytes]]:
+    """(protocol topic, timestamp, raw) of every message; storage errors as BagError.
+
+    Topics outside the protocol (or another namespace's) are skipped.
+    """
+    try:
+        with Reader(path) as reader:
+            types = {c.topic: c.msgtype for c in reader.connections}
+            namespace = _namespace(custom, list(types))
+            relative = {resolve(namespace, t): t for t in names.TOPICS}
+            for topic, msgtype in types.items():
+                ours = relative.get(topic)
+                if ours is not None and msgtype != names.TOPICS[ours].msgtype:
+                    raise BagError(
+                        f"{path}: {topic} has type {msgtype}, expected {names.TOPICS[ours].msgtype}"
+                    )
+            for connection, timestamp, raw in reader.messages():
+                ours = relative.get(connection.topic)
+                if ours is not None:
+                    yield ours, timestamp, raw
+    except BagError:
+        raise
+    # A storage file cut short (a crash mid-write) surfaces from the MCAP reader as any
+    # of these; the caller must get one error type with the bag's name.
+    except (ReaderError, OSError, EOFError, KeyError, IndexError, ValueError, struct.error) as exc:
+        raise BagError(
+            f"{path}: cannot read the bag's storage ({type(exc).__name__}: {exc})"
+        ) from None
+
+
+def read_trial(
+    path: str | Path,
+    n_joints: int,
+    n_samples: int,
+    dt: float,
+    *,
+    expected_trial_id: int | None = None,
+    allow_missing: bool = False,
+) -> RecordedTrial:
+    """Read a trial bag and align its signals by sample index.
+
+    Parameters
+    ----------
+    path
+        The bag directory.
+    n_joints, n_samples, dt
+        What the trial must have (``CommonParams``).
+    expected_trial_id
+        If given, a bag of another trial is an error.
+    allow_missing
+        Accept missing samples (left NaN, and listed in the alignment report) instead of
+        raising. Ground-truth samples may always be missing (NaN): nothing learns from them.
+
+    Returns
+    -------
+    RecordedTrial
+        The aligned trial.
+
+    Raises
+    ------
+    BagError
+        If the bag or its metadata is missing or unreadable; a required topic
+        (motor, load encoder, torque command, next_trial) has no message; samples are
+        missing (unless ``allow_missing``) or duplicated with different values; a message
+        has the wrong number of values or an off-grid stamp; the arrays have the wrong
+        length; or it holds another trial than ``expected_trial_id``.
+    """
+    path = Path(path)
+    custom = _custom_data(path, read_metadata(path))
+    _check_custom(path, custom, n_samples, dt)
+    period_ns = stamps.dt_ns(dt)
+    signals = {
+        names.MOTOR_ENCODER: _Signal(path, names.MOTOR_ENCODER, n_joints, n_samples),
+        names.LOAD_ENCODER: _Signal(path, names.LOAD_ENCODER, n_joints, n_samples),
+        names.TORQUE_COMMAND: _Signal(path, names.TORQUE_COMMAND, n_joints, n_samples),
+    }
+    # Ground truth rows: the joints' motor angles, then their load angles.
+    truth = _Signal(path, names.GROUND_TRUTH, 2 * n_joints, n_samples)
+    feedforwards: list[Feedforward] = []
+    trial_done: int | None = None
+
+    for topic, _timestamp, raw in _messages(path, custom):
+        try:
+            if topic in (names.MOTOR_ENCODER, names.LOAD_ENCODER):
+                msg = deserialize_message(raw, JointState)
+                k = _sample_of(path, topic, msg.header.stamp, period_ns)
+                signals[topic].put(k, msg.position)
+            elif topic == names.TORQUE_COMMAND:
+                cmd = deserialize_message(raw, Float64MultiArray)
+                label = answered_sample(cmd)
+                if label is None:
+                    signals[topic].count_unlabeled()
+                else:
+                    signals[topic].put(label, cmd.data)
+            elif topic == names.NEXT_TRIAL:
+                msg = deserialize_message(raw, Float64MultiArray)
+                feedforwards.append(unpack_feedforward(msg, n_joints, n_samples))
+            elif topic == names.TRIAL_DONE:
+                trial_done = int(deserialize_message(raw, UInt32).data)
+            elif topic == names.GROUND_TRUTH:
+                msg = deserialize_message(raw, JointState)
+                k = _sample_of(path, topic, msg.header.stamp, period_ns)
+                truth.put(k, _truth_column(path, k, list(msg.name), list(msg.position)))
+        except MessageError as exc:
+            raise BagError(f"{path}: {topic}: {exc}") from None
+        except (RuntimeError, TypeError) as exc:  # rclpy's errors for undecodable CDR
+            raise BagError(f"{path}: {topic}: cannot decode a message ({exc})") from None
+
+    feedforward = _the_feedforward(path, feedforwards)
+    trial_id = feedforward.trial_id
+    if KEY_TRIAL_ID in custom and custom[KEY_TRIAL_ID] != str(trial_id):
+        raise BagError(
+            f"{path}: metadata says trial {custom[KEY_TRIAL_ID]} but the recorded "
+            f"{names.NEXT_TRIAL} is trial {trial_id}"
+        )
+    if expected_trial_id is not None and trial_id != expected_trial_id:
+        raise BagError(f"{path}: holds trial {trial_id}, expected trial {expected_trial_id}")
+
+    for topic, signal in signals.items():
+        if signal.messages == 0:
+            raise BagError(f"{path}: no {topic} messages (the bag lacks the topic)")
+        if topic == names.TORQUE_COMMAND and not signal.seen.any():
+            raise BagError(
+                f"{path}: none of the {signal.unlabeled} {topic} messages carries a "
+                "'sample=<k>' label, so torques cannot be aligned with samples (a real-time "
+                "mode bag?)"
+            )
+    truncated = [
+        f"{topic} has {int(s.seen.sum())} of {n_samples} samples ({len(m)} missing, "
+        f"first missing sample index {m[0]})"
+        for topic, s in signals.items()
+        if (m := s.missing())
+    ]
+    if truncated and not allow_missing:
+        raise BagError(f"{path}: truncated bag: " + "; ".join(truncated))
+
+    has_truth = truth.messages > 0
+    report = AlignmentReport(
+        tuple(s.alignment() for s in signals.values()) + ((truth.alignment(),) if has_truth else ())
+    )
+    data = TrialData(
+        trial_id,
+        signals[names.MOTOR_ENCODER].values,
+        signals[names.LOAD_ENCODER].values,
+        signals[names.TORQUE_COMMAND].values,
+    )
+    return RecordedTrial(
+        path=path,
+        trial_id=trial_id,
+        data=data,
+        feedforward=feedforward,
+        true_motor=truth.values[:n_joints] if has_truth else None,
+        true_load=truth.values[n_joints:] if has_truth else None,
+        alignment=report,
+        trial_done=trial_done,
+        custom_data=custom,
+    )
+
+
+def _sample_of(path: Path, topic: str, stamp: Any, period_ns: int) -> int:
+    try:
+        return stamps.sample_of(stamp, period_ns)
+    except MessageError as exc:
+        raise BagError(f"{path}: {topic}: off the sample grid: {exc}") from None
+
+
+def _truth_column(path: Path, k: int, labels: list[str], position: list[float]) -> list[float]:
+    """Motor angles then load angles of a ground-truth message, picked by name suffix."""
+    if len(position) != len(labels):
+        raise BagError(
+            f"{path}: {names.GROUND_TRUTH} sample {k}: {len(labels)} names but "
+            f"{len(position)} positions"
+        )
+    motor = [p for n, p in zip(labels, position, strict=True) if n.endswith("/motor")]
+    load = [p for n, p in zip(labels, position, strict=True) if n.endswith("/load")]
+    if len(motor) != len(load):
+        raise BagError(
+            f"{path}: {names.GROUND_TRUTH} sample {k}: {len(motor)} '<joint>/motor' but "
+            f"{len(load)} '<joint>/load' names ({labels})"
+        )
+    return motor + load
+
+
+def _the_feedforward(path: Path, feedforwards: list[Feedforward]) -> Feedforward:
+    """The one set of arrays a bag records (a repeat of the same message is harmless)."""
+    if not feedforwards:
+        raise BagError(
+            f"{path}: no {names.NEXT_TRIAL} message, so the trial's id and arrays are unknown"
+        )
+    first = feedforwards[0]
+    for other in feedforwards[1:]:
+        if (
+            other.trial_id != first.trial_id
+            or not np.array_equal(other.motor_reference, first.motor_reference)
+            or not np.array_equal(other.torque, first.torque)
+        ):
+            raise BagError(
+                f"{path}: {len(feedforwards)} different {names.NEXT_TRIAL} messages "
+                f"(trials {sorted({f.trial_id for f in feedforwards})}); a bag holds one trial"
+            )
+    return first
+
+
+__all__ = [
+    "AlignmentReport",
+    "RecordedTrial",
+    "TopicAlignment",
+    "read_metadata",
+    "read_trial",
+]

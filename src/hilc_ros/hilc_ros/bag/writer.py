@@ -1,0 +1,283 @@
+"""Writing trial bags: the recorder's writer, and :func:`write_trial` for tests and tools.
+
+Every message is stored as the CDR bytes that arrived, timestamped with the trial time
+of the sample it belongs to (:mod:`hilc_ros.protocol.stamps`), so a bag sorts by sample
+and ``ros2 bag play`` replays the trial in order:
+
+* encoders and ground truth: their ``header.stamp`` (``k dt``);
+* torque commands: the stamp of the sample they answer (the ``sample=<k>`` label); a
+  command that answers no sample (the controller's watchdog) gets the stamp of the latest
+  motor sample the recorder had seen;
+* ``learner/next_trial``: t = 0 (the trial start); ``joint_sim/trial_done``: the last
+  sample, ``(n - 1) dt``.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from hilc_core.ilc import Feedforward, TrialData
+from hilc_core.types import FloatArray
+from rclpy.serialization import serialize_message
+from rosbags.interfaces import Qos
+from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+from rosbags.typesys import Stores, get_typestore
+from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt32
+
+from ..protocol import labels, names, stamps
+from ..protocol.messages import encoder_message, pack_feedforward, torque_message
+from ..protocol.qos import bag_profile
+from .errors import BagError
+from .layout import RECORDED_TOPICS, resolve, trial_custom_data
+
+#: Per-joint values: a sequence or a 1-D array.
+Values = Sequence[float] | FloatArray
+
+
+@cache
+def _typestore() -> Any:
+    # Only for the connections' message definitions and type hashes (the data is the
+    # CDR that rclpy serialized); Jazzy's, to match what a Jazzy ros2 bag would write.
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+class TrialBagWriter:
+    """Write one trial bag (rosbag2 directory, MCAP storage, metadata version 9).
+
+    Parameters
+    ----------
+    path
+        The bag directory; it must not exist.
+    custom_data
+        ``metadata.yaml`` custom data (:func:`hilc_ros.bag.layout.trial_custom_data`).
+    topics
+        The protocol topics to record (relative names); each gets a connection even if no
+        message comes.
+    n_samples
+        Samples per trial (the per-sample topics' history depth in the offered QoS).
+    namespace
+        The graph's namespace: topics are recorded under their resolved names.
+    qos
+        Offered QoS profiles per topic; topics not listed get the protocol's.
+
+    Raises
+    ------
+    BagError
+        If the directory exists or cannot be created.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        custom_data: Mapping[str, str],
+        topics: Iterable[str] = RECORDED_TOPICS,
+        *,
+        n_samples: int,
+        namespace: str = "/",
+        qos: Mapping[str, Sequence[Qos]] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        qos = qos or {}
+        try:
+            self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+            for key, value in custom_data.items():
+                self._writer.set_custom_data(key, value)
+            self._writer.open()
+        except (WriterError, OSError) as exc:
+            raise BagError(f"{self.path}: cannot create the bag ({exc})") from None
+        self._connections: dict[str, Any] = {}
+        for topic in topics:
+            profiles = list(qos.get(topic) or [bag_profile(topic, n_samples)])
+            self._connections[topic] = self._writer.add_connection(
+                resolve(namespace, topic),
+                names.TOPICS[topic].msgtype,
+                typestore=_typestore(),
+                offered_qos_profiles=profiles,
+            )
+        self.counts: dict[str, int] = dict.fromkeys(self._connections, 0)
+        self.closed = False
+
+    @property
+    def topics(self) -> tuple[str, ...]:
+        """The recorded protocol topics."""
+        return tuple(self._connections)
+
+    def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
+        """Append one serialized message of ``topic`` at bag time ``timestamp_ns``."""
+        self._writer.write(self._connections[topic], timestamp_ns, data)
+        self.counts[topic] += 1
+
+    def close(self, custom_data: Mapping[str, str] | None = None) -> None:
+        """Write the summary and ``metadata.yaml`` (adding ``custom_data``) and close."""
+        if self.closed:
+            return
+        for key, value in (custom_data or {}).items():
+            self._writer.set_custom_data(key, value)
+        self._writer.close()
+        self.closed = True
+
+
+# ----------------------------------------------------------------------------- messages
+def encoder_cdr(k: int, positions: Values, names_: Sequence[str], period_ns: int) -> bytes:
+    """A serialized encoder message (``sensor_msgs/JointState``) of sample ``k``."""
+    return bytes(serialize_message(encoder_message(k, positions, names_, period_ns)))
+
+
+def ground_truth_cdr(
+    k: int, motor: Values, load: Values, joint_names: Sequence[str], period_ns: int
+) -> bytes:
+    """A serialized ``joint_sim/ground_truth`` message: names ``<joint>/motor``, ``/load``."""
+    msg = JointState()
+    msg.header.stamp = stamps.stamp_of(k, period_ns)
+    msg.name = names.truth_names(joint_names)
+    msg.position = [float(x) for m, q in zip(motor, load, strict=True) for x in (m, q)]
+    return bytes(serialize_message(msg))
+
+
+def torque_cdr(k: int | None, torque: Values) -> bytes:
+    """A serialized ``controller/torque_command`` answering sample ``k`` (None: plain)."""
+    arr = np.asarray(torque, dtype=float)
+    msg = torque_message(arr.size)
+    msg.data = arr.tolist()
+    msg.layout.dim[0].label = labels.PLAIN if k is None else labels.label(labels.SAMPLE, k)
+    return bytes(serialize_message(msg))
+
+
+def feedforward_cdr(ff: Feedforward) -> bytes:
+    """A serialized ``learner/next_trial`` message of a trial's arrays."""
+    return bytes(serialize_message(pack_feedforward(ff)))
+
+
+def trial_done_cdr(n: int) -> bytes:
+    """A serialized ``joint_sim/trial_done`` (the number of samples published)."""
+    return bytes(serialize_message(UInt32(data=int(n))))
+
+
+def trial_done_stamp_ns(n: int, period_ns: int) -> int:
+    """Bag timestamp of ``trial_done`` after ``n`` samples: the last sample's stamp."""
+    return max(n - 1, 0) * period_ns
+
+
+def write_trial(
+    path: str | Path,
+    data: TrialData,
+    feedforward: Feedforward,
+    dt: float,
+    joint_names: Sequence[str],
+    *,
+    true_motor: FloatArray | None = None,
+    true_load: FloatArray | None = None,
+    samples: Mapping[str, Iterable[int]] | None = None,
+    topics: Collection[str] | None = None,
+    trial_done: int | None = None,
+    custom_data: Mapping[str, str] | None = None,
+) -> Path:
+    """Write a trial's arrays as the recorder would have recorded them.
+
+    Parameters
+    ----------
+    path
+        The bag directory to create.
+    data
+        Motor, load and torque arrays ``(n_joints, n_samples)``; ``data.trial_id`` is the
+        id written to the custom data.
+    feedforward
+        The arrays in use (written once as ``learner/next_trial`` at t = 0).
+    dt
+        Sample period [s].
+    joint_names
+        One name per joint.
+    true_motor, true_load
+        Ground truth; ``joint_sim/ground_truth`` is written if both are given.
+    samples
+        Per topic, the sample indices to write, each as often as listed (default: every
+        sample once): leave some out for a truncated bag, repeat some for duplicates.
+    topics
+        The topics to write (default: all, ground truth if given); leave one out for a
+        bag without it (not even a connection).
+    trial_done
+        The ``trial_done`` count (default n_samples).
+    custom_data
+        Replaces :func:`hilc_ros.bag.layout.trial_custom_data` (e.g. to fake another
+        trial's metadata).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    BagError
+        If the arrays do not have one row per joint and the same length.
+    """
+    motor, load, torque = (np.asarray(a, dtype=float) for a in (data.motor, data.load, data.torque))
+    n_joints = len(joint_names)
+    shapes = {a.shape for a in (motor, load, torque)}
+    if len(shapes) != 1 or motor.ndim != 2 or motor.shape[0] != n_joints:
+        raise BagError(
+            f"{path}: expected motor, load and torque of shape (n_joints={n_joints}, n), got "
+            f"{motor.shape}, {load.shape}, {torque.shape}"
+        )
+    n = motor.shape[1]
+    period_ns = stamps.dt_ns(dt)
+    motor_names = names.side_names(joint_names, names.MOTOR_SIDE)
+    load_names = names.side_names(joint_names, names.LOAD_SIDE)
+    build: dict[str, Callable[[int], bytes]] = {
+        names.MOTOR_ENCODER: lambda k: encoder_cdr(k, motor[:, k], motor_names, period_ns),
+        names.LOAD_ENCODER: lambda k: encoder_cdr(k, load[:, k], load_names, period_ns),
+    }
+    if true_motor is not None and true_load is not None:
+        tm, tl = np.asarray(true_motor, dtype=float), np.asarray(true_load, dtype=float)
+        build[names.GROUND_TRUTH] = lambda k: ground_truth_cdr(
+            k, tm[:, k], tl[:, k], joint_names, period_ns
+        )
+    build[names.TORQUE_COMMAND] = lambda k: torque_cdr(k, torque[:, k])
+    wanted = list(topics) if topics is not None else [*RECORDED_TOPICS, *build]
+    wanted = list(dict.fromkeys(wanted))
+    if names.GROUND_TRUTH in wanted and names.GROUND_TRUTH not in build:
+        raise BagError(f"{path}: {names.GROUND_TRUTH} requested without true_motor/true_load")
+    repeats = {topic: Counter(ks) for topic, ks in (samples or {}).items()}
+    writer = TrialBagWriter(
+        path,
+        custom_data
+        if custom_data is not None
+        else trial_custom_data(data.trial_id, dt, n, joint_names),
+        wanted,
+        n_samples=n,
+    )
+    try:
+        if names.NEXT_TRIAL in wanted:
+            writer.write(names.NEXT_TRIAL, 0, feedforward_cdr(feedforward))
+        # Interleaved by sample, in the order the recorder receives them in lockstep.
+        for k in range(n):
+            for topic, message in build.items():
+                if topic in wanted:
+                    for _ in range(repeats[topic][k] if topic in repeats else 1):
+                        writer.write(topic, k * period_ns, message(k))
+        if names.TRIAL_DONE in wanted:
+            done = n if trial_done is None else trial_done
+            writer.write(
+                names.TRIAL_DONE, trial_done_stamp_ns(done, period_ns), trial_done_cdr(done)
+            )
+    finally:
+        writer.close()
+    return Path(path)
+
+
+__all__ = [
+    "TrialBagWriter",
+    "encoder_cdr",
+    "feedforward_cdr",
+    "ground_truth_cdr",
+    "torque_cdr",
+    "trial_done_cdr",
+    "trial_done_stamp_ns",
+    "write_trial",
+]

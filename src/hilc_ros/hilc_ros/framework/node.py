@@ -1,0 +1,220 @@
+# rclpy ships py.typed but leaves much of its API unannotated.
+# mypy: disable-error-code="no-untyped-call"
+"""The node skeleton of every hilc node: a lifecycle node with a typed configuration.
+
+A :class:`HilcNode` is an ``rclpy.lifecycle.Node`` (as ros2_control's controllers are
+managed nodes): its lifecycle state is how the graph shows readiness, and a lifecycle
+manager may drive it. By default (``autostart``) it configures and activates itself at
+start, so ``ros2 run`` needs no manager.
+
+* construction: declare and validate the parameters (:mod:`.parameters`); an invalid or
+  unknown parameter is a :class:`~hilc_core.config.ConfigError` naming it;
+* ``configure``: build the node's objects and ROS entities (subclasses: :meth:`configure`);
+* ``activate`` / ``deactivate``: start and stop doing the node's job (:meth:`activate`,
+  :meth:`deactivate`);
+* ``cleanup`` / ``shutdown`` / the end of the process: release resources (:meth:`close`).
+
+:func:`main` is the one ``main()`` shape of rclpy's Jazzy examples: init, spin,
+KeyboardInterrupt and ExternalShutdownException, destroy, try_shutdown.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import rclpy
+from hilc_core.config import ConfigError
+from hilc_core.params import CommonParams
+from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import Node as LifecycleNode
+from rclpy.parameter import Parameter
+from rclpy.utilities import try_shutdown
+
+from ..protocol.network import configure_ros_network
+from . import cli
+from .diagnostics import Diagnostics
+from .executor import make_executor, spin
+from .spec import NodeSpec
+
+#: Set by SIGINT and SIGTERM: the node's loops end, and the process shuts down cleanly.
+STOP = threading.Event()
+#: Exit codes: a clean stop, a run that failed, an invalid configuration.
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_CONFIG = 2
+
+
+class HilcNode(LifecycleNode):
+    """Base class of the hilc nodes (see the module docstring).
+
+    Subclasses set :attr:`SPEC` and override the hooks :meth:`configure`,
+    :meth:`activate`, :meth:`deactivate` and :meth:`close`.
+
+    Attributes
+    ----------
+    common
+        The shared ``/**`` configuration.
+    config
+        The node's own configuration (an instance of ``SPEC.config``).
+    autostart
+        Whether :func:`main` configures and activates the node at start.
+    diagnostics
+        The node's /diagnostics publisher.
+
+    Raises
+    ------
+    ConfigError
+        From the constructor: a parameter is invalid or unknown.
+    """
+
+    SPEC: ClassVar[NodeSpec]
+
+    def __init__(self, **kwargs: Any) -> None:
+        overrides = list(kwargs.pop("parameter_overrides", []))
+        # The type-description service is one more entity in every executor iteration.
+        overrides.append(Parameter("start_type_description_service", value=False))
+        super().__init__(
+            self.SPEC.name,
+            parameter_overrides=overrides,
+            automatically_declare_parameters_from_overrides=True,
+            **kwargs,
+        )
+        from .parameters import declare_configuration
+
+        common, config, framework = declare_configuration(self, self.SPEC)
+        self.common: CommonParams = common
+        self.config: Any = config
+        self.autostart = framework.autostart
+        self.log = self.get_logger()
+        self.diagnostics = Diagnostics(self, ",".join(common.joint_names))
+        self._active = False
+        #: Why the last configure failed (a ConfigError's message), or None.
+        self.failure: str | None = None
+
+    # ------------------------------------------------------------------ hooks
+    def configure(self) -> None:
+        """Build the node's objects and ROS entities (may raise ConfigError)."""
+
+    def activate(self) -> None:
+        """Start doing the node's job."""
+
+    def deactivate(self) -> None:
+        """Stop doing the node's job (e.g. the controller commands zero torque)."""
+
+    def close(self) -> None:
+        """Release what the node holds (an open bag, a state lock); idempotent."""
+
+    def run(self, executor: Executor) -> None:
+        """Spin until shutdown (the controller's real-time mode runs its loop here)."""
+        spin(self, executor, STOP)
+
+    @property
+    def stopping(self) -> bool:
+        """Whether the process was asked to stop (SIGINT, SIGTERM) or rclpy shut down."""
+        return STOP.is_set() or not self.context.ok()
+
+    @property
+    def active(self) -> bool:
+        """Whether the node is in the lifecycle's active state."""
+        return self._active
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self.configure()
+        except ConfigError as exc:
+            self.failure = str(exc)
+            self.log.error(f"cannot configure: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.failure = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        result: TransitionCallbackReturn = super().on_activate(state)
+        self._active = True
+        self.activate()
+        self.diagnostics.publish()
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self.deactivate()
+        self.diagnostics.publish()
+        result: TransitionCallbackReturn = super().on_deactivate(state)
+        return result
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self._active:
+            self._active = False
+            self.deactivate()
+        self.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def start(self) -> None:
+        """Configure and activate (what ``autostart`` does).
+
+        Raises
+        ------
+        ConfigError
+            If configuring failed (the message says why).
+        """
+        if self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise ConfigError(self.failure or "configure failed")
+        self.trigger_activate()
+
+
+def main(node_class: type[HilcNode], argv: Sequence[str] | None = None) -> int:
+    """The life of a node process; returns its exit code.
+
+    ``--help`` is answered before ROS starts. DDS stays on loopback unless the user chose
+    otherwise. SIGINT and SIGTERM (what an orchestrator sends) stop the node cleanly.
+    An invalid configuration (a bad parameter file, an unknown or out-of-range parameter,
+    a state it cannot use) is one line on stderr and exit code 2; no traceback.
+    """
+    spec = node_class.SPEC
+    args = list(sys.argv[1:] if argv is None else argv)
+    try:
+        ros_args = cli.parse(spec, args)
+    except ConfigError as exc:
+        print(f"{spec.name}: invalid configuration: {exc}", file=sys.stderr, flush=True)
+        return EXIT_CONFIG
+    configure_ros_network()
+    rclpy.init(args=[spec.name, *ros_args])
+    # SIGINT and SIGTERM ask the spin loop to end; rclpy shuts down after it, never in the
+    # middle of a callback. Neither a KeyboardInterrupt (raised between any two bytecodes,
+    # it can land inside a message's constructor while rclpy converts a message: pybind11
+    # reports "Unable to convert function return value to a Python type") nor a shutdown
+    # from the handler (a callback's next publish would find its context invalid) can then
+    # end the node uncleanly.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: STOP.set())
+    node: HilcNode | None = None
+    code = EXIT_OK
+    try:
+        node = node_class()
+        if node.autostart:
+            node.start()
+        node.run(make_executor(spec.hot_path, node.context))
+    except ConfigError as exc:
+        print(f"{spec.name}: invalid configuration: {exc}", file=sys.stderr, flush=True)
+        code = EXIT_CONFIG
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        try_shutdown()
+    return code
+
+
+__all__ = ["EXIT_CONFIG", "EXIT_FAILURE", "EXIT_OK", "STOP", "HilcNode", "main"]

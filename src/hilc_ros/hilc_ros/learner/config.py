@@ -1,0 +1,25 @@
+"""Configuration of the ``learner`` node: its own ``ros__parameters`` section.
+
+The node also reads the shared ``/**`` section (:class:`hilc_core.params.CommonParams`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hilc_core.config import param
+from hilc_core.ilc import ILCParams
+
+
+@dataclass(frozen=True)
+class LearnerParams:
+    """The ``learner`` node."""
+
+    state_dir: str = param("runs/latest/learner", "where the learner persists its state")
+    metrics_file: str = param(
+        "", "JSON-lines file that receives each update's metrics ('' = <state_dir>/metrics.jsonl)"
+    )
+    ilc: ILCParams = field(default_factory=ILCParams)
+
+
+__all__ = ["LearnerParams"]

@@ -2,7 +2,7 @@
 
 The four ament_python packages are built once, with the colcon of this venv, into a
 temporary directory. Then, in a shell that sourced the install space's ``setup.sh``, every
-console script declared in a package's ``setup.py`` is looked up the way ``ros2 run`` does
+console script declared in a package's ``setup.cfg`` is looked up the way ``ros2 run`` does
 (``ament_index_python.get_package_prefix(pkg)`` + ``lib/<pkg>/<exe>``) and run with
 ``--help``, and ``run_trials`` runs two trials with the installed parameter file, starting
 the nodes it finds through the ament index. A console script whose module does not exist
@@ -11,7 +11,6 @@ yet fails here, by design.
 
 from __future__ import annotations
 
-import ast
 import configparser
 import os
 import signal
@@ -47,25 +46,21 @@ def _packages() -> dict[str, Path]:
     return packages
 
 
-def _declared_console_scripts(setup_py: Path) -> list[str]:
-    """Names of the console scripts in the ``entry_points=`` of ``setup()``."""
-    tree = ast.parse(setup_py.read_text(), str(setup_py))
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "setup":
-            for keyword in node.keywords:
-                if keyword.arg == "entry_points":
-                    entry_points = ast.literal_eval(keyword.value)
-                    specs = entry_points.get("console_scripts", [])
-                    return [spec.split("=", 1)[0].strip() for spec in specs]
-            return []
-    raise AssertionError(f"{setup_py}: no setup() call found")
+def _declared_console_scripts(setup_cfg: Path) -> list[str]:
+    """Names of the console scripts in ``[options.entry_points]`` of a setup.cfg."""
+    parser = configparser.ConfigParser()
+    parser.read(setup_cfg)
+    if not parser.has_option("options.entry_points", "console_scripts"):
+        return []
+    specs = parser.get("options.entry_points", "console_scripts").strip().splitlines()
+    return [spec.split("=", 1)[0].strip() for spec in specs if spec.strip()]
 
 
 PACKAGES = _packages()
 SCRIPTS = [
     (pkg, exe)
     for pkg, path in PACKAGES.items()
-    for exe in _declared_console_scripts(path / "setup.py")
+    for exe in _declared_console_scripts(path / "setup.cfg")
 ]
 #: The project's one parameter file, and the package that installs it.
 CONFIG = ROOT / "config" / "hilc.yaml"
@@ -157,14 +152,14 @@ def _package_prefix(install: Path, pkg: str) -> Path:
 
 def test_console_scripts_are_discovered() -> None:
     assert set(PACKAGES) == {"hilc_core", "hilc_ros", "joint_sim", "hilc_experiment"}
-    assert SCRIPTS, "no console script declared in any setup.py"
+    assert SCRIPTS, "no console script declared in any setup.cfg"
     assert ("joint_sim", "joint_sim") in SCRIPTS
     assert ("hilc_ros", "controller") in SCRIPTS
     assert ("hilc_experiment", "run_trials") in SCRIPTS
 
 
 @pytest.mark.parametrize("pkg", sorted(PACKAGES))
-def test_built_entry_points_match_setup_py(install: Path, pkg: str) -> None:
+def test_built_entry_points_match_setup_cfg(install: Path, pkg: str) -> None:
     """What setuptools installed is what the AST discovery above found."""
     found = sorted(install.glob(f"{pkg}/lib/python*/site-packages/*.egg-info/entry_points.txt"))
     assert len(found) <= 1, found

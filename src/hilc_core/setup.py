@@ -1,21 +1,3 @@
-from setuptools import find_packages, setup
+from setuptools import setup
 
-package_name = "hilc_core"
-
-setup(
-    name=package_name,
-    version="0.2.0",
-    packages=find_packages(exclude=["test"]),
-    data_files=[
-        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
-        ("share/" + package_name, ["package.xml"]),
-    ],
-    install_requires=["setuptools"],
-    zip_safe=True,
-    maintainer="hilc maintainers",
-    maintainer_email="maintainers@hilc.invalid",
-    description="Hybrid two-stage model-based ILC numerics (no ROS imports).",
-    license="Apache-2.0",
-    python_requires=">=3.11",
-    entry_points={"console_scripts": []},
-)
+setup()

@@ -1,2 +1,6 @@
-"""The test suite's support code, reached by tests only through the fixtures of the root
-``conftest.py`` (never imported by a test module)."""
+"""The test suite's support code, reached by tests only through the ``support`` fixture of
+the root ``conftest.py`` (never imported by a test module)."""
+
+from . import bags, configs, graph, ros, sim
+
+__all__ = ["bags", "configs", "graph", "ros", "sim"]

@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import signal
 
-from .models import DiscreteModel
+from .models import DiscreteModel, zpk_response
 from .types import ComplexArray, FloatArray
 
 Before = Literal["hold", "zero"]
@@ -109,11 +109,7 @@ class RationalFilter:
 
     def frequency_response(self, freq_hz: FloatArray) -> ComplexArray:
         """``H(exp(j 2 pi f dt))`` at the given frequencies [Hz]."""
-        z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * self.dt)
-        zi = 1.0 / z
-        num = np.prod(1.0 - np.multiply.outer(zi, self.num_roots), axis=-1)
-        den = np.prod(1.0 - np.multiply.outer(zi, self.den_roots), axis=-1)
-        return np.asarray(self.gain * z**self.shift * num / den, dtype=np.complex128)
+        return zpk_response(self.num_roots, self.den_roots, self.gain, self.shift, self.dt, freq_hz)
 
     def _split(self) -> tuple[FloatArray, FloatArray, FloatArray, float, int]:
         radius = np.abs(self.den_roots)

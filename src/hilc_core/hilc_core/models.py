@@ -86,6 +86,25 @@ def transfer_function(
     return ct.tf(num, den)
 
 
+def zpk_response(
+    zeros: ComplexArray,
+    poles: ComplexArray,
+    gain: float,
+    shift: int,
+    dt: float,
+    freq_hz: FloatArray,
+) -> ComplexArray:
+    """``gain z^shift prod(1 - zeros z^-1) / prod(1 - poles z^-1)`` at ``z = exp(j 2 pi f dt)``.
+
+    Evaluated factor by factor: the polynomial form of models with four poles near
+    ``z = 1`` loses most digits at low frequency.
+    """
+    zi = 1.0 / np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * dt)
+    num = np.prod(1.0 - np.multiply.outer(zi, zeros), axis=-1)
+    den = np.prod(1.0 - np.multiply.outer(zi, poles), axis=-1)
+    return np.asarray(gain * zi ** (-shift) * num / den, dtype=np.complex128)
+
+
 @dataclass(frozen=True)
 class DiscreteModel:
     """A SISO discrete transfer function in zero-pole-gain form.
@@ -112,11 +131,7 @@ class DiscreteModel:
 
     def frequency_response(self, freq_hz: FloatArray) -> ComplexArray:
         """``P(exp(j 2 pi f dt))`` at the given frequencies [Hz]."""
-        z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * self.dt)
-        zi = 1.0 / z
-        num = np.prod(1.0 - np.multiply.outer(zi, self.zeros), axis=-1)
-        den = np.prod(1.0 - np.multiply.outer(zi, self.poles), axis=-1)
-        return np.asarray(self.gain * zi**self.delay * num / den, dtype=np.complex128)
+        return zpk_response(self.zeros, self.poles, self.gain, -self.delay, self.dt, freq_hz)
 
     def tf(self) -> ct.TransferFunction:
         """The same model as a python-control discrete transfer function."""
@@ -234,4 +249,5 @@ __all__ = [
     "sign_corners",
     "state_space",
     "transfer_function",
+    "zpk_response",
 ]

@@ -76,11 +76,11 @@ def positions(ff: Feedforward, seed: int) -> np.ndarray:
     return 0.9 * ff.motor_reference + 2e-4 * rng.standard_normal(ff.motor_reference.shape)
 
 
-def _test_node(ros_tools: Any, name: str, namespace: str | None = None) -> Any:
+def _test_node(support: Any, name: str, namespace: str | None = None) -> Any:
     """A test node with the support's timeouts and the diagnostics reader at hand."""
-    h = ros_tools.RosNode(name, namespace=namespace)
-    h.STARTUP_TIMEOUT = ros_tools.STARTUP_TIMEOUT
-    h.diagnostics_values = ros_tools.diagnostics_values
+    h = support.ros.RosNode(name, namespace=namespace)
+    h.STARTUP_TIMEOUT = support.ros.STARTUP_TIMEOUT
+    h.diagnostics_values = support.ros.diagnostics_values
     return h
 
 
@@ -205,19 +205,19 @@ class Rig:
 
 
 @pytest.fixture(scope="module")
-def rig(tmp_path_factory: pytest.TempPathFactory, ros_tools: Any) -> Iterator[tuple[Rig, Any]]:
+def rig(tmp_path_factory: pytest.TempPathFactory, support: Any) -> Iterator[tuple[Rig, Any]]:
     """A lockstep controller process and the test node talking to it."""
     d = tmp_path_factory.mktemp("controller")
-    params = ros_tools.short_config(
+    params = support.configs.short_config(
         d,
         {"controller": {"mode": "lockstep", "watchdog_timeout": WATCHDOG}},
         duration=DURATION,
     )
     common, _ = ParameterFile.read(params).node_config(names.CONTROLLER, ControllerParams)
-    proc = ros_tools.NodeProcess(
+    proc = support.ros.NodeProcess(
         "controller", ["--ros-args", "--params-file", str(params)], d / "log"
     )
-    h = _test_node(ros_tools, "controller_test")
+    h = _test_node(support, "controller_test")
     try:
         r = Rig(h, common)
         assert r.wait_ready(), f"controller did not come up:\n{proc.log()}"
@@ -361,7 +361,7 @@ def test_help_and_invalid_parameter(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("trigger", ["timer", "sample"])
-def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str, ros_tools: Any) -> None:
+def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str, support: Any) -> None:
     """5 s of the 1 kHz loop against encoder samples at about 1 kHz (no timing asserts).
 
     The controller and the test node run in the namespace /rt, so that the lockstep
@@ -370,13 +370,13 @@ def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str, ros_
     """
     from hilc_ros.protocol import pack_feedforward
 
-    params = ros_tools.short_config(tmp_path, duration=DURATION)
+    params = support.configs.short_config(tmp_path, duration=DURATION)
     common, _ = ParameterFile.read(params).node_config(names.CONTROLLER, ControllerParams)
     args = ["--ros-args", "--params-file", str(params), "-r", "__ns:=/rt"]
     args += ["-p", "mode:=realtime", "-p", "realtime_duration:=5.0"]
     args += ["-p", f"realtime_trigger:={trigger}"]
-    proc = ros_tools.NodeProcess("controller", args, tmp_path / "log")
-    h = _test_node(ros_tools, "controller_rt_test", namespace="/rt")
+    proc = support.ros.NodeProcess("controller", args, tmp_path / "log")
+    h = _test_node(support, "controller_rt_test", namespace="/rt")
     stop = threading.Event()
     feeder: threading.Thread | None = None
     try:

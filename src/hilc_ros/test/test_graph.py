@@ -32,7 +32,7 @@ FIELDS = ("load_rms", "load_max", "true_load_rms", "true_load_max", "ep_rms", "g
 OFFLINE_RTOL = 1e-9
 
 
-def test_run_dir_holds_bags_state_metrics_and_logs(shared_run: Any, graph_tools: Any) -> None:
+def test_run_dir_holds_bags_state_metrics_and_logs(shared_run: Any, support: Any) -> None:
     shared = shared_run
     summary = shared.summary
     run_dir = summary.run_dir
@@ -53,7 +53,7 @@ def test_run_dir_holds_bags_state_metrics_and_logs(shared_run: Any, graph_tools:
     assert data["wall_time_s"] > 0
     assert [t["trial_id"] for t in data["trials"]] == list(range(n))
     jsonl = read_metrics(run_dir / "learner" / "metrics.jsonl")
-    assert graph_tools.metrics_values(jsonl) == graph_tools.metrics_values(summary.metrics)
+    assert support.graph.metrics_values(jsonl) == support.graph.metrics_values(summary.metrics)
     # the progress line of a trial names its id, load RMS/max and wall time
     line = str(summary.trials[0])
     assert line.startswith("trial 0: load RMS ")
@@ -98,7 +98,7 @@ def test_lockstep_graph_equals_offline_runner(shared_run: Any) -> None:
 
 
 def test_replay_of_the_bags_gives_the_nodes_updates(
-    shared_run: Any, tmp_path: Path, graph_tools: Any
+    shared_run: Any, tmp_path: Path, support: Any
 ) -> None:
     shared = shared_run
     summary = shared.summary
@@ -121,7 +121,7 @@ def test_replay_of_the_bags_gives_the_nodes_updates(
         f"trial {k}" for k in range(len(summary.bags))
     ]
     replayed = read_metrics(state_dir / "metrics.jsonl")
-    values = graph_tools.metrics_values
+    values = support.graph.metrics_values
     for r, g in zip(values(replayed), values(summary.metrics), strict=True):
         assert r.keys() == g.keys()
         for key, value in g.items():
@@ -142,7 +142,7 @@ def test_replay_of_the_bags_gives_the_nodes_updates(
 
 
 def test_killed_learner_continues_where_it_stopped(
-    shared_run: Any, tmp_path: Path, graph_tools: Any
+    shared_run: Any, tmp_path: Path, support: Any
 ) -> None:
     from hilc_experiment.orchestrate import Orchestrator, run_trials
 
@@ -158,7 +158,7 @@ def test_killed_learner_continues_where_it_stopped(
         shared.setting,
         shared.iterations,
         tmp_path / "run",
-        timeout_s=graph_tools.STEP_TIMEOUT_S,
+        timeout_s=support.graph.STEP_TIMEOUT_S,
         after_trial=kill_after_trial_2,
     )
     assert restarted == [-signal.SIGKILL]
@@ -167,7 +167,7 @@ def test_killed_learner_continues_where_it_stopped(
     assert "awaiting trial 3" in log
     assert [t.trial_id for t in summary.trials] == list(range(shared.iterations + 1))
     # identical results: every trial's metrics and the final state
-    values = graph_tools.metrics_values
+    values = support.graph.metrics_values
     assert values(summary.metrics) == values(shared.summary.metrics)
     last = arrays_file(shared.iterations + 1)
     with (
@@ -182,7 +182,7 @@ def test_killed_learner_continues_where_it_stopped(
 
 
 def test_a_node_that_cannot_start_fails_the_run_naming_it(
-    shared_run: Any, tmp_path: Path, graph_tools: Any
+    shared_run: Any, tmp_path: Path, support: Any
 ) -> None:
     from hilc_experiment.orchestrate import RunError, run_trials
     from hilc_ros.learner.state import StateLock
@@ -197,7 +197,7 @@ def test_a_node_that_cannot_start_fails_the_run_naming_it(
                 shared_run.setting,
                 1,
                 run_dir,
-                timeout_s=graph_tools.STEP_TIMEOUT_S,
+                timeout_s=support.graph.STEP_TIMEOUT_S,
             )
     finally:
         lock.release()

@@ -221,7 +221,7 @@ def _run_and_write(session: LearnerSession, plant: JointSimulator, bag: Path, **
 
 
 def test_session_equals_the_core_update_and_survives_a_restart(
-    tmp_path: Path, bag_tools: Any
+    tmp_path: Path, support: Any
 ) -> None:
     """Learning from bags = hilc_core.ilc.update on the same arrays; a reopened session
     continues with the persisted state and refuses what it must refuse."""
@@ -255,10 +255,10 @@ def test_session_equals_the_core_update_and_survives_a_restart(
         ff = reopened.feedforward()
         stale = Feedforward(ff.trial_id, ff.motor_reference, ff.torque + 1e-6)
         bag = _run_and_write(reopened, plant, tmp_path / "stale", feedforward=stale)
-        before = bag_tools.dir_snapshot(tmp_path / "state")
+        before = support.bags.dir_snapshot(tmp_path / "state")
         with pytest.raises(ValueError, match="other arrays than the learner made"):
             reopened.process(bag)
-        assert bag_tools.dir_snapshot(tmp_path / "state") == before
+        assert support.bags.dir_snapshot(tmp_path / "state") == before
         assert reopened.next_trial_id == 2
     finally:
         reopened.close()
@@ -271,20 +271,20 @@ def test_session_equals_the_core_update_and_survives_a_restart(
 # ---------------------------------------------------------------------------- fixtures
 @pytest.fixture(scope="session")
 def bad_bags(
-    shared_run: Any, bag_tools: Any, tmp_path_factory: pytest.TempPathFactory
+    shared_run: Any, support: Any, tmp_path_factory: pytest.TempPathFactory
 ) -> dict[str, Path]:
     """Bad variants of trial 0's bag, each under a path of its own."""
     bags = shared_run.summary.bags
     d = tmp_path_factory.mktemp("bad_bags")
     return {
-        "no load topic": bag_tools.rewrite_bag(
+        "no load topic": support.bags.rewrite_bag(
             bags[0], d / "no_load", lambda topic, i, n: topic != LOAD_TOPIC
         ),
-        "half the messages": bag_tools.rewrite_bag(
+        "half the messages": support.bags.rewrite_bag(
             bags[0], d / "half", lambda topic, i, n: i < n // 2
         ),
-        "storage file cut": bag_tools.cut_storage_file(bags[0], d / "cut"),
-        "another trial": bag_tools.copy_bag(bags[1], d / "trial_1_copy"),
+        "storage file cut": support.bags.cut_storage_file(bags[0], d / "cut"),
+        "another trial": support.bags.copy_bag(bags[1], d / "trial_1_copy"),
     }
 
 
@@ -307,22 +307,21 @@ def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
     shared_run: Any,
     bad_bags: dict[str, Path],
     tmp_path: Path,
-    graph_tools: Any,
-    bag_tools: Any,
+    support: Any,
 ) -> None:
     shared = shared_run
     from hilc_experiment.orchestrate import NodeProcess, stop_processes
 
     state_dir = tmp_path / "state"
-    params = graph_tools.learner_config(tmp_path / "cfg", state_dir)
+    params = support.graph.learner_config(tmp_path / "cfg", state_dir)
     log = tmp_path / "learner.log"
     node = NodeProcess("learner", params, log, _env())
-    probe = graph_tools.Probe()
+    probe = support.graph.Probe()
     try:
         node.start()
         assert probe.spin_until(lambda: len(probe.next_trials) == 1), node.log_tail()
         assert probe.next_trials[0].trial_id == 0
-        before = bag_tools.dir_snapshot(state_dir)
+        before = support.bags.dir_snapshot(state_dir)
         for what, bag in bad_bags.items():
             probe.announce(bag)
             assert probe.wait_for_log(log, f"cannot learn from {bag}"), (what, node.log_tail())
@@ -332,7 +331,7 @@ def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
             probe.spin_for(0.3)
             assert node.poll() is None, f"{what}: the learner died:\n{node.log_tail()}"
             assert len(probe.next_trials) == 1, f"{what}: the learner published"
-            assert bag_tools.dir_snapshot(state_dir) == before, f"{what}: the state changed"
+            assert support.bags.dir_snapshot(state_dir) == before, f"{what}: the state changed"
 
         # the genuine bag of trial 0 is learned from: next_trial 1, the run's own arrays
         good = shared.summary.bags[0]
@@ -360,8 +359,8 @@ def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
     assert codes["learner"] == (0, "SIGINT"), node.log_tail()
 
 
-def test_invalid_learner_parameter_exits_naming_it(tmp_path: Path, graph_tools: Any) -> None:
-    params = graph_tools.learner_config(tmp_path / "cfg", tmp_path / "state", ilc={"q_order": 0})
+def test_invalid_learner_parameter_exits_naming_it(tmp_path: Path, support: Any) -> None:
+    params = support.graph.learner_config(tmp_path / "cfg", tmp_path / "state", ilc={"q_order": 0})
     out = subprocess.run(
         [str(find_executable("learner")), "--ros-args", "--params-file", str(params)],
         capture_output=True,
@@ -375,11 +374,11 @@ def test_invalid_learner_parameter_exits_naming_it(tmp_path: Path, graph_tools: 
 
 
 def test_state_of_another_setting_makes_the_node_exit(
-    shared_run: Any, tmp_path: Path, graph_tools: Any
+    shared_run: Any, tmp_path: Path, support: Any
 ) -> None:
     state_dir = tmp_path / "state"
     shutil.copytree(shared_run.summary.state_dir, state_dir)
-    params = graph_tools.learner_config(tmp_path / "cfg", state_dir, ilc={"setting": "refilc_l"})
+    params = support.graph.learner_config(tmp_path / "cfg", state_dir, ilc={"setting": "refilc_l"})
     out = subprocess.run(
         [str(find_executable("learner")), "--ros-args", "--params-file", str(params)],
         capture_output=True,

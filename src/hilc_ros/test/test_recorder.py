@@ -162,9 +162,7 @@ def make_trial(n: int, seed: int) -> dict[str, np.ndarray]:
 
 
 @pytest.fixture(scope="module")
-def rig(
-    tmp_path_factory: pytest.TempPathFactory, ros_tools: Any
-) -> Iterator[tuple[Fake, Any, Path]]:
+def rig(tmp_path_factory: pytest.TempPathFactory, support: Any) -> Iterator[tuple[Fake, Any, Path]]:
     """A recorder process (bags under <tmp>/bags) and the fake graph, for the module.
 
     Its first start request, before any arrays were published, is kept in
@@ -172,7 +170,7 @@ def rig(
     """
     tmp_path = tmp_path_factory.mktemp("recorder")
     bags = tmp_path / "bags"
-    params = ros_tools.short_config(
+    params = support.configs.short_config(
         tmp_path,
         {
             "recorder": {
@@ -184,12 +182,12 @@ def rig(
         duration=DURATION,
     )
     common, _ = ParameterFile.read(params).node_config(names.RECORDER, RecorderParams)
-    proc = ros_tools.NodeProcess(
+    proc = support.ros.NodeProcess(
         "recorder", ["--ros-args", "--params-file", str(params)], tmp_path / "log"
     )
-    h = ros_tools.RosNode("recorder_test")
+    h = support.ros.RosNode("recorder_test")
     try:
-        fake = Fake(h, common, ros_tools.STARTUP_TIMEOUT)
+        fake = Fake(h, common, support.ros.STARTUP_TIMEOUT)
         assert fake.wait_ready(), f"recorder did not come up:\n{proc.log()}"
         fake.first_start = fake.start()
         yield fake, proc, bags

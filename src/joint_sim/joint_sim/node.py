@@ -50,9 +50,10 @@ import math
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
-from hilc_ros.framework import ERROR, OK, WARN, HilcNode, NodeSpec, Status
+from hilc_ros.framework import ERROR, OK, WARN, Counters, HilcNode, NodeSpec, Status
 from hilc_ros.framework import main as run_node
 from hilc_ros.protocol import cdr, labels, names
 from hilc_ros.protocol.qos import topic_profile
@@ -85,36 +86,22 @@ SPEC = NodeSpec(
 )
 
 
-class _Stats:
-    """Counters of one trial (published on /diagnostics)."""
+@dataclass
+class TrialCounters(Counters):
+    """What happened to the commands of one trial (published on /diagnostics)."""
 
-    def __init__(self) -> None:
-        self.reset()
-
-    def reset(self) -> None:
-        self.samples = 0
-        self.commands = 0
-        self.invalid = 0
-        self.ignored = 0
-        self.late = 0
-        self.missing = 0
-        self.overruns = 0
-        self.max_lateness = 0.0
-
-    def items(self) -> list[tuple[str, str]]:
-        return [
-            ("samples", str(self.samples)),
-            ("commands", str(self.commands)),
-            ("invalid_commands", str(self.invalid)),
-            ("ignored_commands", str(self.ignored)),
-            ("late_commands", str(self.late)),
-            ("missing_commands", str(self.missing)),
-            ("overruns", str(self.overruns)),
-            ("max_lateness_s", f"{self.max_lateness:.6f}"),
-        ]
+    samples: int = 0
+    commands: int = 0
+    invalid_commands: int = 0
+    ignored_commands: int = 0
+    late_commands: int = 0
+    missing_commands: int = 0
+    overruns: int = 0
+    max_lateness_s: float = 0.0
 
     def summary(self) -> str:
-        return ", ".join(f"{k}={v}" for k, v in self.items())
+        """One line: every counter."""
+        return ", ".join(f"{k}={v}" for k, v in self.values().items())
 
 
 class JointSimNode(HilcNode):
@@ -138,7 +125,7 @@ class JointSimNode(HilcNode):
         self.dt = self.common.dt
         self._dt_ns = dt_ns(self.dt)
         self.realtime = self.sim.mode == "realtime"
-        self.stats = _Stats()
+        self.stats = TrialCounters()
         self._lock = threading.Lock()
         self._running = False
         self._aborted = False
@@ -266,12 +253,12 @@ class JointSimNode(HilcNode):
                         break
             if not problem:
                 return values
-        self.stats.invalid += 1
+        self.stats.invalid_commands += 1
         policy = self.sim.invalid_torque_policy
         self.log.error(
             f"invalid {names.TORQUE_COMMAND} ({problem}); "
             f"{'holding the last valid torque' if policy == 'hold' else 'applying zero'} "
-            f"({self.stats.invalid} invalid so far)",
+            f"({self.stats.invalid_commands} invalid so far)",
             throttle_duration_sec=_LOG_THROTTLE_S,
         )
         return None
@@ -298,7 +285,7 @@ class JointSimNode(HilcNode):
             self._on_command_realtime(label, values)
             return
         if not self._running or label != self._awaited:
-            self.stats.ignored += 1
+            self.stats.ignored_commands += 1
             return
         self.stats.commands += 1
         torque = self._valid_torque(values)
@@ -322,16 +309,16 @@ class JointSimNode(HilcNode):
     def _on_command_realtime(self, label: str, values: list[float]) -> None:
         with self._lock:
             if not self._running:
-                self.stats.ignored += 1
+                self.stats.ignored_commands += 1
                 return
             k = self.plant.sample_index
             answers = labels.value(label, labels.SAMPLE)
             if answers is not None and answers > k:
-                self.stats.ignored += 1
+                self.stats.ignored_commands += 1
                 return
             self.stats.commands += 1
             if answers is not None and answers < k:
-                self.stats.late += 1
+                self.stats.late_commands += 1
             torque = self._valid_torque(values)
             if torque is None:
                 torque = list(self._fallback())
@@ -401,7 +388,7 @@ class JointSimNode(HilcNode):
             return
         timeout = self.sim.lockstep_timeout
         if timeout > 0.0 and time.monotonic() - self._last_publish > timeout:
-            self.stats.missing += 1
+            self.stats.missing_commands += 1
             self._aborted = True
             self.log.error(
                 f"no {names.TORQUE_COMMAND} answering {self._awaited} within {timeout:g} s: "
@@ -432,9 +419,9 @@ class JointSimNode(HilcNode):
                     if not self._running:
                         break
                     lateness = time.monotonic() - deadline
-                    self.stats.max_lateness = max(self.stats.max_lateness, lateness)
+                    self.stats.max_lateness_s = max(self.stats.max_lateness_s, lateness)
                     if self._latest is None:
-                        self.stats.missing += 1
+                        self.stats.missing_commands += 1
                         torque = self._hold
                     else:
                         torque = self._latest
@@ -457,10 +444,10 @@ class JointSimNode(HilcNode):
 
     def _status(self) -> Status:
         s = self.stats
-        values = dict(s.items())
+        values: dict[str, str] = s.values()
         values["mode"] = self.sim.mode
         values["running"] = str(self._running).lower()
-        problems = s.invalid + s.late + s.missing + s.overruns
+        problems = s.total("invalid_commands", "late_commands", "missing_commands", "overruns")
         what = "trial running" if self._running else ("idle" if self._active else "inactive")
         if self._aborted:
             return Status(ERROR, "the last trial was aborted: no command answered in time", values)

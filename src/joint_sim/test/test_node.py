@@ -39,12 +39,12 @@ joint_sim:
 
 @pytest.fixture(scope="module")
 def lockstep(
-    tmp_path_factory: pytest.TempPathFactory, ros_context: Context, ros_tools: Any
+    tmp_path_factory: pytest.TempPathFactory, ros_context: Context, support: Any
 ) -> Iterator[tuple[LockstepClient, Path]]:
     tmp = tmp_path_factory.mktemp("lockstep")
     config = tmp / "sim.yaml"
     config.write_text(LOCKSTEP_YAML)
-    with ros_tools.running_node("joint_sim", config, tmp / "node.log") as node:
+    with support.ros.running_node("joint_sim", config, tmp / "node.log") as node:
         client = LockstepClient(1, 0.001, context=ros_context, name="test_lockstep_client")
         try:
             assert client.wait_for_sim(60.0), f"node not discovered:\n{node.log()}"

@@ -19,14 +19,14 @@ pytestmark = pytest.mark.ros
 
 
 def test_realtime_mode_paces_the_trial_and_stops_on_sigterm(
-    tmp_path: Path, ros_context: Context, ros_tools: Any
+    tmp_path: Path, ros_context: Context, support: Any
 ) -> None:
     config = tmp_path / "rt.yaml"
     config.write_text(
         "/**:\n  ros__parameters:\n    trajectory:\n      duration: 0.5\n"
         "joint_sim:\n  ros__parameters:\n    mode: realtime\n"
     )
-    with ros_tools.running_node(
+    with support.ros.running_node(
         "joint_sim", config, tmp_path / "node.log", stop=signal.SIGTERM
     ) as node:
         client = LockstepClient(1, 0.001, context=ros_context, record=False, name="test_rt_client")
@@ -50,7 +50,7 @@ def test_realtime_mode_paces_the_trial_and_stops_on_sigterm(
 
 
 def test_lockstep_start_waits_for_a_controller_and_aborts_without_answers(
-    tmp_path: Path, ros_context: Context, ros_tools: Any
+    tmp_path: Path, ros_context: Context, support: Any
 ) -> None:
     config = tmp_path / "ls.yaml"
     config.write_text(
@@ -58,7 +58,7 @@ def test_lockstep_start_waits_for_a_controller_and_aborts_without_answers(
         "joint_sim:\n  ros__parameters:\n    lockstep_timeout: 0.5\n"
         "    lockstep_max_speed: 1.0\n"
     )
-    with ros_tools.running_node("joint_sim", config, tmp_path / "node.log") as node:
+    with support.ros.running_node("joint_sim", config, tmp_path / "node.log") as node:
         # no controller yet: the start is refused (its sample 0 would be lost)
         bare = Node("test_bare_caller", context=ros_context)
         executor = SingleThreadedExecutor(context=ros_context)

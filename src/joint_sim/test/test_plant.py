@@ -55,14 +55,14 @@ def test_reference_formulas() -> None:
 
 
 def _velocity_hold(
-    sim_tools: Any, speed: float, substeps: int, seconds: float = 1.5
+    support: Any, speed: float, substeps: int, seconds: float = 1.5
 ) -> JointSimulator:
     """Hold the motor at ``speed`` [rad/s] with a velocity loop on the true velocity.
 
     Feedforward dm v + g(v) sign(v) plus a P term 0.05 N m s/rad (loop bandwidth
     0.05 / (Jm + Jl/N^2) = 31 rad/s, far above Stribeck's negative slope 1.3e-3 N m s/rad).
     """
-    sim = replace(sim_tools.quiet(SIM, friction=True), substeps=substeps)
+    sim = replace(support.sim.quiet(SIM, friction=True), substeps=substeps)
     plant = JointSimulator(COMMON, sim)
     r = plant.reset()
     ff = 1.114e-3 * speed + math.copysign(_g(speed), speed)
@@ -74,9 +74,9 @@ def _velocity_hold(
 
 @pytest.mark.parametrize("speed", [-40.0, -10.0, -3.951, -1.0, 0.5, 3.951, 10.0, 40.0])
 def test_sliding_friction_at_constant_speed_is_the_lugre_steady_state(
-    speed: float, sim_tools: Any
+    speed: float, support: Any
 ) -> None:
-    plant = _velocity_hold(sim_tools, speed, SIM.substeps)
+    plant = _velocity_hold(support, speed, SIM.substeps)
     v = float(plant.state.omega_m[0])
     assert v == pytest.approx(speed, rel=1e-3)
     # at constant speed z settles at z_ss(v) exponentially (rate sigma0 |v| / g >= 180 1/s
@@ -85,12 +85,12 @@ def test_sliding_friction_at_constant_speed_is_the_lugre_steady_state(
     assert float(plant.friction_torque()[0]) == pytest.approx(math.copysign(_g(v), v), rel=1e-6)
 
 
-def test_stable_and_converged_at_the_top_motor_speed(sim_tools: Any) -> None:
+def test_stable_and_converged_at_the_top_motor_speed(support: Any) -> None:
     """0.5 rad/s at the load is 40 rad/s at the motor: a sigma0 |v| / g ~ 1.6e4 1/s."""
     top = 0.5 * N
     a = SIGMA0 * top / _g(top)
     assert a * COMMON.dt > 10  # a plain explicit scheme would be unstable here
-    runs = {s: _velocity_hold(sim_tools, top, s, seconds=1.0) for s in (1, SIM.substeps, 64)}
+    runs = {s: _velocity_hold(support, top, s, seconds=1.0) for s in (1, SIM.substeps, 64)}
     ref = runs[64].state
     for plant in runs.values():  # stable even with one substep per ms (a h = 16)
         st = plant.state
@@ -152,9 +152,9 @@ def _energy(res: TrialResult, model: ModelParams) -> np.ndarray:
     return 0.5 * jm * wm**2 + 0.5 * jl * wl**2 + 0.5 * kj * (qm / n - ql) ** 2
 
 
-def test_energy_is_conserved_without_damping_friction_and_disturbances(sim_tools: Any) -> None:
+def test_energy_is_conserved_without_damping_friction_and_disturbances(support: Any) -> None:
     model = replace(SIM.plant, dj=(0.0,), dm=(0.0,), dl=(0.0,))
-    sim = replace(sim_tools.quiet(SIM), plant=model)
+    sim = replace(support.sim.quiet(SIM), plant=model)
     u = np.zeros((1, 4300))
     u[0, :50] = 0.5  # a kick, then free motion
     res = JointSimulator(COMMON, sim).simulate(u)
@@ -167,8 +167,8 @@ def test_energy_is_conserved_without_damping_friction_and_disturbances(sim_tools
     assert e[0] == pytest.approx(0.5 * 1e-3 * work, rel=1e-3)
 
 
-def test_damping_dissipates_energy(sim_tools: Any) -> None:
-    sim = sim_tools.quiet(SIM)
+def test_damping_dissipates_energy(support: Any) -> None:
+    sim = support.sim.quiet(SIM)
     u = np.zeros((1, 2000))
     u[0, :50] = 0.5
     res = JointSimulator(COMMON, sim).simulate(u)
@@ -191,7 +191,7 @@ def test_initial_state_is_at_rest_with_a_relaxed_spring() -> None:
     assert abs(float(r.true_motor_velocity[0])) < 1e-15
 
 
-def test_spring_rig_and_motor_disturbance_torques(sim_tools: Any) -> None:
+def test_spring_rig_and_motor_disturbance_torques(support: Any) -> None:
     c, k, peak = 0.5557, 81.85, 20.0
     assert physics.spring_rig_torque(c - 1e-9, c, k, peak) == 0.0
     assert physics.spring_rig_torque(c + 0.1, c, k, peak) == pytest.approx(-8.185)
@@ -200,7 +200,7 @@ def test_spring_rig_and_motor_disturbance_torques(sim_tools: Any) -> None:
     assert physics.motor_disturbance(2.999, 0.2, 1.0, 3.0) == 0.0
     assert physics.motor_disturbance(3.25, 0.2, 1.0, 3.0) == pytest.approx(0.2)
     # the load at rest beyond contact: the joint carries the spring torque (statics)
-    sim = replace(sim_tools.quiet(SIM, spring_rig=True), torque_limit=(50.0,))
+    sim = replace(support.sim.quiet(SIM, spring_rig=True), torque_limit=(50.0,))
     plant = JointSimulator(COMMON, sim)
     plant.reset()
     theta_l = 0.7
@@ -214,10 +214,10 @@ def test_spring_rig_and_motor_disturbance_torques(sim_tools: Any) -> None:
     assert u == pytest.approx(expected, rel=1e-3)
 
 
-def test_step_and_simulate_agree_bit_for_bit_and_runs_are_deterministic(sim_tools: Any) -> None:
+def test_step_and_simulate_agree_bit_for_bit_and_runs_are_deterministic(support: Any) -> None:
     sim = replace(SIM, noise=replace(SIM.noise, enabled=True), seed=11)
-    out = sim_tools.closed_loop(sim, n_samples=1500)
-    again = sim_tools.closed_loop(sim, n_samples=1500)
+    out = support.sim.closed_loop(sim, n_samples=1500)
+    again = support.sim.closed_loop(sim, n_samples=1500)
     for key in out:
         assert np.array_equal(out[key], again[key]), key
     u = out["u"][None, :]
@@ -265,7 +265,7 @@ def test_joints_are_independent_and_per_joint_parameters_apply() -> None:
 # ---------------------------------------------------------------- integration
 
 
-def test_integration_converges_at_second_order_and_the_default_is_accurate(sim_tools: Any) -> None:
+def test_integration_converges_at_second_order_and_the_default_is_accurate(support: Any) -> None:
     """Halve the substep: the error against a fine reference falls 4x (ETD2 is second order).
 
     Tolerance of the default: 1 % of one count of each encoder. The readings are rounded to
@@ -273,10 +273,10 @@ def test_integration_converges_at_second_order_and_the_default_is_accurate(sim_t
     the true angle lies within that distance of a count boundary: a perturbation far below
     the quantization itself (RMS 29 % of a count).
     """
-    ref = sim_tools.closed_loop(replace(SIM, substeps=128))
+    ref = support.sim.closed_loop(replace(SIM, substeps=128))
     errors = {}
     for s in (1, 2, 4, 8, 16):
-        run = sim_tools.closed_loop(replace(SIM, substeps=s))
+        run = support.sim.closed_loop(replace(SIM, substeps=s))
         errors[s] = (np.max(np.abs(run["qm"] - ref["qm"])), np.max(np.abs(run["ql"] - ref["ql"])))
     for s in (1, 2, 4, 8):
         for i in (0, 1):

@@ -5,58 +5,10 @@
 * :mod:`.reader`: :func:`read_trial`, every signal aligned by sample index.
 """
 
+from . import layout, reader, writer
 from .errors import BagError
-from .layout import (
-    KEY_CLOSED_BY,
-    KEY_DT,
-    KEY_JOINT_NAMES,
-    KEY_MISSING,
-    KEY_N_SAMPLES,
-    KEY_NAMESPACE,
-    KEY_TRIAL_ID,
-    RECORDED_TOPICS,
-    SAMPLE_TOPICS,
-    bag_path,
-    resolve,
-    trial_custom_data,
-)
-from .reader import AlignmentReport, RecordedTrial, TopicAlignment, read_metadata, read_trial
-from .writer import (
-    TrialBagWriter,
-    encoder_cdr,
-    feedforward_cdr,
-    ground_truth_cdr,
-    torque_cdr,
-    trial_done_cdr,
-    trial_done_stamp_ns,
-    write_trial,
-)
+from .layout import *  # noqa: F403
+from .reader import *  # noqa: F403
+from .writer import *  # noqa: F403
 
-__all__ = [
-    "KEY_CLOSED_BY",
-    "KEY_DT",
-    "KEY_JOINT_NAMES",
-    "KEY_MISSING",
-    "KEY_NAMESPACE",
-    "KEY_N_SAMPLES",
-    "KEY_TRIAL_ID",
-    "RECORDED_TOPICS",
-    "SAMPLE_TOPICS",
-    "AlignmentReport",
-    "BagError",
-    "RecordedTrial",
-    "TopicAlignment",
-    "TrialBagWriter",
-    "bag_path",
-    "encoder_cdr",
-    "feedforward_cdr",
-    "ground_truth_cdr",
-    "read_metadata",
-    "read_trial",
-    "resolve",
-    "torque_cdr",
-    "trial_custom_data",
-    "trial_done_cdr",
-    "trial_done_stamp_ns",
-    "write_trial",
-]
+__all__ = ["BagError", *layout.__all__, *reader.__all__, *writer.__all__]

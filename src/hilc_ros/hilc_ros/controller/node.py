@@ -38,6 +38,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -49,7 +50,18 @@ from rclpy.executors import Executor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt32
 
-from ..framework import ERROR, OK, STALE, STOP, WARN, HilcNode, NodeSpec, Status, spin
+from ..framework import (
+    ERROR,
+    OK,
+    STALE,
+    STOP,
+    WARN,
+    Counters,
+    HilcNode,
+    NodeSpec,
+    Status,
+    spin,
+)
 from ..framework import main as run_node
 from ..protocol import MessageError, cdr, labels, names, sample_of_ns, unpack_feedforward
 from ..protocol.messages import set_torque, torque_message
@@ -93,6 +105,26 @@ def decode_joint_state(msg: Any) -> Decoded:
     return stamp.sec * 1_000_000_000 + stamp.nanosec, msg.name, msg.position
 
 
+@dataclass
+class ControllerCounters(Counters):
+    """What the controller did and refused (published on /diagnostics)."""
+
+    samples: int = 0
+    answered: int = 0
+    ignored_inactive: int = 0
+    zero_no_arrays: int = 0
+    torque_limited: int = 0
+    watchdog_zero: int = 0
+    invalid_encoder: int = 0
+    rejected_next_trial: int = 0
+    trials_started: int = 0
+    # the real-time loop's
+    ticks: int = 0
+    overruns: int = 0
+    ticks_without_sample: int = 0
+    samples_skipped: int = 0
+
+
 class ControllerNode(HilcNode):
     """The ``controller`` node (see the module docstring)."""
 
@@ -122,17 +154,9 @@ class ControllerNode(HilcNode):
         self._error = np.zeros(self.n_joints)
         self._zero = np.zeros(self.n_joints)
 
-        # Counters. Each is written by one thread only (lockstep: the executor; realtime:
-        # the callbacks write the input counters, the loop the output ones).
-        self.samples = 0
-        self.answered = 0
-        self.ignored_inactive = 0
-        self.zero_no_arrays = 0
-        self.torque_limited = 0
-        self.watchdog_zero = 0
-        self.invalid_encoder = 0
-        self.rejected_next_trial = 0
-        self.trials_started = 0
+        # Each counter is written by one thread only (lockstep: the executor; realtime: the
+        # callbacks write the input counters, the loop the output ones).
+        self.counters = ControllerCounters()
         self._watchdog_in_trial = False
 
         self._last_sample_time = time.monotonic()
@@ -142,10 +166,6 @@ class ControllerNode(HilcNode):
         # Real-time loop state, sized up front (the tick-time record never grows).
         self._latest: tuple[int, int, FloatArray] | None = None
         self._latest_seq = 0
-        self.ticks = 0
-        self.overruns = 0
-        self.ticks_without_sample = 0
-        self.samples_skipped = 0
         self._new_sample = threading.Event()
         self.rt_finished = False
         self._stats: dict[str, str] = {}
@@ -209,7 +229,7 @@ class ControllerNode(HilcNode):
         try:
             ff = unpack_feedforward(msg, self.n_joints, self.n_samples)
         except MessageError as exc:
-            self.rejected_next_trial += 1
+            self.counters.rejected_next_trial += 1
             kept = "none" if self._active_ff is None else f"trial {self._active_ff.trial_id}"
             self.log.error(f"rejected {names.NEXT_TRIAL}: {exc}; keeping the last valid ({kept})")
             self.diagnostics.publish()
@@ -231,7 +251,7 @@ class ControllerNode(HilcNode):
 
         def callback(msg: Any) -> None:
             if not self._active:
-                self.ignored_inactive += 1
+                self.counters.ignored_inactive += 1
                 return
             try:
                 ns, joints, position = decode(msg)
@@ -272,7 +292,7 @@ class ControllerNode(HilcNode):
         rclpy's ``throttle_duration_sec`` throttles per call site, which would let one
         kind of error hide another; this throttle is per kind and says how many it hid.
         """
-        self.invalid_encoder += 1
+        self.counters.invalid_encoder += 1
         now = time.monotonic()
         last, hidden = self._invalid_log.get(kind, (-math.inf, 0))
         if now - last < LOG_THROTTLE:
@@ -299,7 +319,7 @@ class ControllerNode(HilcNode):
                 "used again"
             )
         self.controller.reset()
-        self.trials_started += 1
+        self.counters.trials_started += 1
         self._watchdog_in_trial = False
 
     def compute(self, k: int, position: Sequence[float] | FloatArray) -> FloatArray:
@@ -321,19 +341,19 @@ class ControllerNode(HilcNode):
             Torque per joint [N m]; zero without active arrays or past their end. The
             array may be reused by the next call: copy it to keep it.
         """
-        self.samples += 1
+        self.counters.samples += 1
         if k == 0 or (self._last_k is not None and k < self._last_k):
             self._start_trial(k)
         self._last_k = k
         if self._active_ff is None or k >= self.n_samples:
-            self.zero_no_arrays += 1
+            self.counters.zero_no_arrays += 1
             return self._zero
         self._active_used = True
         np.subtract(self._reference[k], position, out=self._error)
         total = self.controller.step(self._error) + self._feedforward[k]
         u = self.controller.limit_torque(total)
         if (np.abs(total) > self._limit).any():
-            self.torque_limited += 1
+            self.counters.torque_limited += 1
         return u
 
     # ------------------------------------------------------------------ lockstep
@@ -342,7 +362,7 @@ class ControllerNode(HilcNode):
         self._last_sample_time = time.monotonic()
         self._watchdog_armed = True
         self._publish_torque(self.compute(k, position), k)
-        self.answered += 1
+        self.counters.answered += 1
 
     def _publish_torque(self, torque: FloatArray, sample: int | None) -> None:
         """Publish a command; ``sample`` labels the answered encoder sample."""
@@ -367,7 +387,7 @@ class ControllerNode(HilcNode):
             self._publish_torque(self._zero, None)
 
     def _trip_watchdog(self, silent: float) -> None:
-        self.watchdog_zero += 1
+        self.counters.watchdog_zero += 1
         if self._last_k is not None and self._last_k < self.n_samples - 1:
             self._watchdog_in_trial = True
         self.log.warning(
@@ -445,29 +465,29 @@ class ControllerNode(HilcNode):
                     continue  # set by a sample that the previous tick already took
                 now = time.perf_counter()
                 if now - deadline > period:
-                    self.overruns += 1
+                    self.counters.overruns += 1
                 deadline = now
             else:
                 if deadline > now:
                     time.sleep(deadline - now)
                     now = time.perf_counter()
                 if now - deadline > period:
-                    self.overruns += 1
+                    self.counters.overruns += 1
                     deadline = now
             if tick_at.size:
-                tick_at[self.ticks % tick_at.size] = now
-            self.ticks += 1
+                tick_at[self.counters.ticks % tick_at.size] = now
+            self.counters.ticks += 1
             latest = self._latest
             if latest is not None and latest[0] != last_seq:
                 seq, k, position = latest
-                self.samples_skipped += max(seq - last_seq - 1, 0) if last_seq else 0
+                self.counters.samples_skipped += max(seq - last_seq - 1, 0) if last_seq else 0
                 last_seq = seq
                 held[:] = self.compute(k, position)
                 held_sample = k
-                self.answered += 1
+                self.counters.answered += 1
                 tripped = False
             else:
-                self.ticks_without_sample += 1
+                self.counters.ticks_without_sample += 1
                 silent = time.monotonic() - self._last_sample_time
                 if latest is not None and not tripped and silent > timeout:
                     tripped = True
@@ -496,9 +516,9 @@ class ControllerNode(HilcNode):
         compare with other processes' ``perf_counter`` and ``monotonic`` readings.
         """
         size = self._tick_at.size
-        if self.ticks <= size:
-            return self._tick_at[: self.ticks].copy()
-        return np.roll(self._tick_at, -(self.ticks % size))
+        if self.counters.ticks <= size:
+            return self._tick_at[: self.counters.ticks].copy()
+        return np.roll(self._tick_at, -(self.counters.ticks % size))
 
     def tick_statistics(self) -> dict[str, str]:
         """Counts and p50/p99/max tick period [ms] of the real-time loop so far."""
@@ -508,11 +528,12 @@ class ControllerNode(HilcNode):
             peak = float(data.max()) * 1e3
         else:
             p50 = p99 = peak = float("nan")
+        c = self.counters
         return {
-            "ticks": str(self.ticks),
-            "overruns": str(self.overruns),
-            "ticks_without_sample": str(self.ticks_without_sample),
-            "samples_skipped": str(self.samples_skipped),
+            "ticks": str(c.ticks),
+            "overruns": str(c.overruns),
+            "ticks_without_sample": str(c.ticks_without_sample),
+            "samples_skipped": str(c.samples_skipped),
             "tick_period_p50_ms": f"{p50:.4f}",
             "tick_period_p99_ms": f"{p99:.4f}",
             "tick_period_max_ms": f"{peak:.4f}",
@@ -526,15 +547,7 @@ class ControllerNode(HilcNode):
             "mode": self.params.mode,
             "active_trial": "none" if self._active_ff is None else str(self._active_ff.trial_id),
             "pending_trial": "none" if pending is None else str(pending.trial_id),
-            "samples": str(self.samples),
-            "answered": str(self.answered),
-            "ignored_inactive": str(self.ignored_inactive),
-            "zero_no_arrays": str(self.zero_no_arrays),
-            "torque_limited": str(self.torque_limited),
-            "watchdog_zero": str(self.watchdog_zero),
-            "invalid_encoder": str(self.invalid_encoder),
-            "rejected_next_trial": str(self.rejected_next_trial),
-            "trials_started": str(self.trials_started),
+            **self.counters.values(),
         }
         if self.realtime:
             values.update(self._stats if self.rt_finished else self.tick_statistics())
@@ -543,16 +556,17 @@ class ControllerNode(HilcNode):
 
     def _status(self) -> Status:
         values = self.diagnostics_values()
+        c = self.counters
         summary = (
-            f"active trial {values['active_trial']}, {self.answered} commands, "
-            f"{self.invalid_encoder} invalid samples, {self.rejected_next_trial} rejected "
-            f"arrays, {self.watchdog_zero} watchdog zeros"
+            f"active trial {values['active_trial']}, {c.answered} commands, "
+            f"{c.invalid_encoder} invalid samples, {c.rejected_next_trial} rejected "
+            f"arrays, {c.watchdog_zero} watchdog zeros"
         )
         if self._watchdog_in_trial:
             return Status(
                 ERROR, "encoder lost mid-trial (watchdog zero torque); " + summary, values
             )
-        if self.invalid_encoder or self.rejected_next_trial or self.overruns or self.torque_limited:
+        if c.total("invalid_encoder", "rejected_next_trial", "overruns", "torque_limited"):
             return Status(WARN, summary, values)
         if not self._active:
             return Status(OK, "inactive; " + summary, values)

@@ -10,7 +10,7 @@
 * lifecycle-managed nodes: their state is the graph's readiness.
 """
 
-from .diagnostics import ERROR, OK, STALE, WARN, Diagnostics, Status
+from .diagnostics import ERROR, OK, STALE, WARN, Counters, Diagnostics, Status
 from .executor import make_executor, spin
 from .node import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK, STOP, HilcNode, main
 from .spec import FrameworkParams, NodeSpec
@@ -24,6 +24,7 @@ __all__ = [
     "STALE",
     "STOP",
     "WARN",
+    "Counters",
     "Diagnostics",
     "FrameworkParams",
     "HilcNode",

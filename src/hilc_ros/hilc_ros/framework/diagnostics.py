@@ -13,7 +13,7 @@ Diagnostics are for people and monitoring tools; nothing in hilc steers by them.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -36,6 +36,32 @@ class Status:
     level: bytes
     message: str
     values: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Counters:
+    """Base of a node's counters: each field a count (or a float figure), all reported.
+
+    Subclasses declare the fields with their zero defaults; a node increments them as plain
+    attributes on its hot path (one attribute access, no call).
+    """
+
+    def reset(self) -> None:
+        """Every counter back to its default."""
+        for f in fields(self):
+            setattr(self, f.name, f.default)
+
+    def values(self) -> dict[str, str]:
+        """Every counter as a /diagnostics value string."""
+        out = {}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = f"{value:.6f}" if isinstance(value, float) else str(value)
+        return out
+
+    def total(self, *names: str) -> int:
+        """The sum of the named counters."""
+        return int(sum(getattr(self, name) for name in names))
 
 
 class Diagnostics:
@@ -85,4 +111,4 @@ class Diagnostics:
         self._pub.publish(msg)
 
 
-__all__ = ["ERROR", "OK", "PERIOD_S", "STALE", "WARN", "Diagnostics", "Status"]
+__all__ = ["ERROR", "OK", "PERIOD_S", "STALE", "WARN", "Counters", "Diagnostics", "Status"]

@@ -78,13 +78,22 @@ class Probe(RosNode):
 
     def __init__(self, name: str = "test_probe") -> None:
         super().__init__(name, events=False)
+        from diagnostic_msgs.msg import DiagnosticArray
         from hilc_ros.protocol import names
         from hilc_ros.protocol.qos import topic_profile
         from std_msgs.msg import Float64MultiArray, String
 
         self.next_trials: list[Any] = []
+        #: The learner's last status on /diagnostics: (level, message).
+        self.learner_status: tuple[int, str] | None = None
         self.node.create_subscription(
             Float64MultiArray, names.NEXT_TRIAL, self._on_next, topic_profile(names.NEXT_TRIAL)
+        )
+        self.node.create_subscription(
+            DiagnosticArray,
+            names.DIAGNOSTICS,
+            self._on_diagnostics,
+            topic_profile(names.DIAGNOSTICS),
         )
         self._announce = self.node.create_publisher(
             String, names.TRIAL_RECORDED, topic_profile(names.TRIAL_RECORDED)
@@ -95,6 +104,11 @@ class Probe(RosNode):
         from hilc_ros.protocol import unpack_feedforward
 
         self.next_trials.append(unpack_feedforward(msg))
+
+    def _on_diagnostics(self, msg: Any) -> None:
+        for status in msg.status:
+            if status.name.endswith("/learner: learning"):
+                self.learner_status = (ord(status.level), status.message)
 
     def announce(self, bag: Path | str) -> None:
         """Publish a bag path as the recorder would."""

@@ -54,6 +54,8 @@ from joint_sim.params import SimParams
 from joint_sim.plant import JointSimulator
 
 LOAD_TOPIC = "/" + names.LOAD_ENCODER
+#: diagnostic_msgs/DiagnosticStatus levels.
+OK, ERROR = 0, 2
 
 
 def _env() -> dict[str, str]:
@@ -332,6 +334,14 @@ def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
             assert node.poll() is None, f"{what}: the learner died:\n{node.log_tail()}"
             assert len(probe.next_trials) == 1, f"{what}: the learner published"
             assert support.bags.dir_snapshot(state_dir) == before, f"{what}: the state changed"
+            # the learner says so on /diagnostics: ERROR (it cannot do its job), with why
+            assert probe.spin_until(
+                lambda bag=bag: (
+                    probe.learner_status is not None
+                    and probe.learner_status[0] == ERROR
+                    and str(bag) in probe.learner_status[1]
+                )
+            ), (what, probe.learner_status)
 
         # the genuine bag of trial 0 is learned from: next_trial 1, the run's own arrays
         good = shared.summary.bags[0]
@@ -339,6 +349,7 @@ def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
         assert probe.spin_until(lambda: len(probe.next_trials) == 2), node.log_tail()
         published = probe.next_trials[1]
         assert published.trial_id == 1
+        assert probe.spin_until(lambda: probe.learner_status == (OK, "awaiting trial 1"))
         common, _ilc = _learner_config(shared)
         ran = read_trial(
             shared.summary.bags[1], common.n_joints, common.n_samples, common.dt

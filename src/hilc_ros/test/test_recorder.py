@@ -72,6 +72,19 @@ class Fake:
         )
         self.start_client = node.create_client(Trigger, names.RECORD_START)
         self.stop_client = node.create_client(Trigger, names.RECORD_STOP)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        #: The recorder's last status on /diagnostics: (level, message).
+        self.status: tuple[int, str] | None = None
+
+        def on_diagnostics(msg: Any) -> None:
+            for status in msg.status:
+                if status.name.endswith("/recorder: recording"):
+                    self.status = (ord(status.level), status.message)
+
+        node.create_subscription(
+            DiagnosticArray, names.DIAGNOSTICS, on_diagnostics, topic_profile(names.DIAGNOSTICS)
+        )
         self._trigger = Trigger
         self._uint32 = UInt32
         #: The response to a start request before any arrays were published.
@@ -331,6 +344,10 @@ def test_timeout_closes_an_incomplete_bag_and_stop_closes_early(
     assert f"{LOAD}: 1 missing, first at sample {n - 1}" in log
     meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["custom_data"]["hilc.closed_by"] == "timeout"
+    # an incomplete bag is an ERROR on /diagnostics (the trial lost data), with what is missing
+    assert fake.h.spin_until(
+        lambda: fake.status is not None and fake.status[0] == 2 and "trial 3" in fake.status[1]
+    ), fake.status
     with pytest.raises(BagError, match="truncated bag") as err:
         read_trial(path, c.n_joints, n, c.dt)
     assert (

@@ -20,7 +20,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from hilc_core.types import FloatArray
 from hilc_ros.framework import make_executor
-from hilc_ros.protocol import cdr, names, stamps
+from hilc_ros.protocol import cdr, labels, names, stamps
 from hilc_ros.protocol.qos import topic_profile
 from numpy.typing import NDArray
 from rclpy.context import Context
@@ -153,7 +153,9 @@ class LockstepClient(Node):
         self._reset = self.create_client(Trigger, names.RESET)
         self._start = self.create_client(Trigger, names.START_TRIAL)
         self._msg = Float64MultiArray()
-        self._dim = MultiArrayDimension(label="sample=0", size=n_joints, stride=n_joints)
+        self._dim = MultiArrayDimension(
+            label=labels.label(labels.SAMPLE, 0), size=n_joints, stride=n_joints
+        )
         self._msg.layout.dim = [self._dim]
         self._executor = make_executor(executor == "events", context)
         self._executor.add_node(self)
@@ -183,7 +185,7 @@ class LockstepClient(Node):
         i = len(self._motor)
         torque = self._law(i, motor)
         if self.answering:
-            label = f"sample={round(ns / self._dt_ns)}"
+            label = labels.label(labels.SAMPLE, round(ns / self._dt_ns))
             if self._raw:
                 self._torque_pub.publish(cdr.serialize_float64_multiarray(label, torque))
             else:

@@ -130,7 +130,7 @@ class JointSimNode(HilcNode):
         self._running = False
         self._aborted = False
         self._k = 0  # samples integrated in the running trial
-        self._awaited = "sample=0"  # lockstep: label of the answer awaited
+        self._awaited = labels.label(labels.SAMPLE, 0)  # lockstep: the answer awaited
         self._last_publish = time.monotonic()
         self._hold = [0.0] * self.n_joints  # last valid torque
         self._latest: list[float] | None = None  # realtime: newest command since a tick
@@ -299,7 +299,7 @@ class JointSimNode(HilcNode):
         if self._k >= self.n_samples:
             self._end_trial(self._k, "done")
             return
-        self._awaited = f"{labels.SAMPLE}={self.plant.sample_index}"
+        self._awaited = labels.label(labels.SAMPLE, self.plant.sample_index)
         if self._min_period > 0.0:  # lockstep_max_speed: hold sample k back until its time
             delay = self._trial_start + self._k * self._min_period - time.monotonic()
             if delay > 0.0:
@@ -370,7 +370,7 @@ class JointSimNode(HilcNode):
             self.stats.reset()
             self._aborted = False
             self._k = 0
-            self._awaited = f"{labels.SAMPLE}={self.plant.sample_index}"
+            self._awaited = labels.label(labels.SAMPLE, self.plant.sample_index)
             self._latest = None
             self._running = True
             self._trial_start = time.monotonic()

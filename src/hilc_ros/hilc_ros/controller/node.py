@@ -369,7 +369,7 @@ class ControllerNode(HilcNode):
         if self._torque_pub is None:
             return
         if self.serialized:
-            label = labels.PLAIN if sample is None else f"{labels.SAMPLE}={sample}"
+            label = labels.PLAIN if sample is None else labels.label(labels.SAMPLE, sample)
             self._torque_pub.publish(cdr.serialize_float64_multiarray(label, torque.tolist()))
         else:
             set_torque(self._command, torque, sample)

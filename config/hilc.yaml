@@ -38,6 +38,10 @@ joint_sim:
     lockstep_subscribers: 1            # readers matched before a lockstep start (2 with a recorder)
     lockstep_max_speed: 0.0            # lockstep pace cap, x real time (0: as fast as answered)
     torque_limit: [5.0]                # N m, |u| <= limit [E]
+    realtime:                          # realtime mode only (docs/REALTIME.md); cpus: [..] pins
+      priority: 0                      # SCHED_FIFO 1-99 of the whole process; 0: ordinary
+      lock_memory: true                # mlockall where permitted
+      gc_off: true                     # no garbage collection during a trial
     plant:                             # the TRUE plant of eqs. 34-40 (the /** model is nominal)
       gear_ratio: [80.0]               # [P]
       jm: [5.313e-4]                   # kg m^2 [P]
@@ -94,7 +98,10 @@ controller:
     mode: lockstep                     # lockstep (answer each sample) | realtime (1 kHz loop)
     watchdog_timeout: 0.05             # s without an encoder sample: zero torque, once
     realtime_duration: 0.0             # s, realtime mode only; 0 = run until shutdown
-    realtime_trigger: sample           # realtime mode: sample (tick on arrival) | timer (1 kHz clock)
+    realtime:                          # realtime mode only (docs/REALTIME.md); cpus: [..] pins
+      priority: 0                      # SCHED_FIFO 1-99 of the whole process; 0: ordinary
+      lock_memory: true                # mlockall where permitted
+      gc_off: true                     # no garbage collection from sample 0 to the last
 
 recorder:
   ros__parameters:

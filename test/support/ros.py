@@ -94,6 +94,14 @@ class RosNode:
         self._rclpy.try_shutdown(context=self.context)
 
 
+def may_use_fifo(priority: int) -> bool:
+    """Whether this process may ask for SCHED_FIFO ``priority`` (root, or RLIMIT_RTPRIO)."""
+    import resource
+
+    soft, _hard = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    return os.geteuid() == 0 or soft == resource.RLIM_INFINITY or soft >= priority
+
+
 class NodeProcess:
     """A node's executable run as a process (found as ``run_trials`` finds it), its output in
     a log file.
@@ -118,6 +126,11 @@ class NodeProcess:
             env=dict(os.environ),
             start_new_session=True,
         )
+
+    @property
+    def pid(self) -> int:
+        """The process id."""
+        return self.proc.pid
 
     def log(self) -> str:
         """What the process wrote so far."""

@@ -178,6 +178,34 @@ class CommonParams:
         return round(self.trajectory.duration / self.dt)
 
 
+@dataclass(frozen=True)
+class RealtimeParams:
+    """How a node's 1 kHz loop is hardened (the ``realtime.*`` parameters of the controller
+    and of joint_sim; applied by ``hilc_ros.framework.realtime`` in real-time mode only).
+
+    SCHED_FIFO for the whole process, its DDS threads included, is what changes the loss
+    of samples; the other measures cost nothing and stay on where permitted
+    (docs/REALTIME.md has the measurements).
+    """
+
+    priority: int = param(
+        0,
+        "SCHED_FIFO priority of the whole process in real-time mode, 1-99 (0: ordinary "
+        "scheduling); without the privilege: a warning and ordinary scheduling",
+        lo=0,
+        hi=99,
+    )
+    cpus: tuple[int, ...] = param(
+        [], "CPU affinity of the process in real-time mode (empty: any CPU)", lo=0, hi=4095
+    )
+    lock_memory: bool = param(
+        True, "mlockall in real-time mode: no page fault on the loop (where permitted)"
+    )
+    gc_off: bool = param(
+        True, "no cyclic garbage collection during a trial (collected between trials)"
+    )
+
+
 _COMMON_KEYS = frozenset(f.name for f in fields(CommonParams))
 
 
@@ -220,6 +248,7 @@ __all__ = [
     "CommonParams",
     "FeedbackParams",
     "ModelParams",
+    "RealtimeParams",
     "TrajectoryParams",
     "node_config",
 ]

@@ -2,7 +2,9 @@
 
 Two cases (the nominal model accurate, and 15 % off in the dynamic parameters) times the
 paper's three settings, each an initial run plus ``iterations`` learning iterations, run
-in lockstep through the real nodes (:func:`hilc_experiment.orchestrate.run_trials`). Every
+through the real nodes (:func:`hilc_experiment.orchestrate.run_trials`), in lockstep (the
+default: deterministic) or in real time (``--mode realtime``: wall-clock 1 kHz; each
+trial's late and missing commands and lost samples are counted beside its errors). Every
 number of the report is then measured from the recorded bags: the learner's update is
 replayed over them (the same :func:`hilc_core.ilc.update` the learner node ran), which
 gives the model-following error and the gains, and the ground-truth topic gives the true
@@ -76,8 +78,18 @@ def case_config(config: HilcConfig, nominal: ModelParams, setting: str) -> HilcC
     )
 
 
+@dataclass(frozen=True)
+class Recorded:
+    """One trial as the report needs it from its bag."""
+
+    data: TrialData
+    true_load: np.ndarray | None
+    counts: Mapping[str, int]
+    source: str = ""
+
+
 def analyse_trials(
-    trials: Sequence[tuple[TrialData, np.ndarray | None]],
+    trials: Sequence[Recorded],
     common: CommonParams,
     ilc: ILCParams,
     nominal: ModelParams,
@@ -87,7 +99,7 @@ def analyse_trials(
     Parameters
     ----------
     trials
-        (trial data, true load angle or None) in trial order, starting at trial 0.
+        The recorded trials in trial order, starting at trial 0.
     common, ilc, nominal
         The configuration the learner ran with.
     """
@@ -97,11 +109,13 @@ def analyse_trials(
     out: list[TrialMetrics] = []
     e_p: list[np.ndarray] = []
     first = last = np.zeros(n)
-    for data, true_load in trials:
-        _, state, diag = update(data, state, learner)
-        out.append(trial_metrics(diag, learner, true_load))
+    for trial in trials:
+        _, state, diag = update(trial.data, state, learner)
+        out.append(
+            trial_metrics(diag, learner, trial.true_load, counts=trial.counts, source=trial.source)
+        )
         e_p.append(diag.e_p[0])
-        if data.trial_id == 0:
+        if trial.data.trial_id == 0:
             first = diag.load_error[0]
         last = diag.load_error[0]
     t = np.arange(n, dtype=float) * common.dt
@@ -116,6 +130,7 @@ def _ros_run(
     run_dir: Path,
     timeout: float,
     say: Callable[[str], None],
+    mode: str = "lockstep",
 ) -> list[Path]:
     from .orchestrate import run_trials
 
@@ -126,7 +141,7 @@ def _ros_run(
         setting,
         iterations,
         run_dir,
-        mode="lockstep",
+        mode=mode,
         progress=lambda line: say(f"    {line}"),
         timeout_s=timeout,
     )
@@ -136,15 +151,13 @@ def _ros_run(
     return bags
 
 
-def _read_bags(
-    bags: Sequence[Path], common: CommonParams
-) -> list[tuple[TrialData, np.ndarray | None]]:
+def _read_bags(bags: Sequence[Path], common: CommonParams) -> list[Recorded]:
     from hilc_ros.bag import read_trial
 
     out = []
     for i, path in enumerate(bags):
         rec = read_trial(path, common.n_joints, common.n_samples, common.dt, expected_trial_id=i)
-        out.append((rec.data, rec.true_load))
+        out.append(Recorded(rec.data, rec.true_load, rec.quality.counts(), str(path)))
     return out
 
 
@@ -209,10 +222,46 @@ def run_experiment(
     sweep: bool = False,
     say: Callable[[str], None] = print,
     workers: int = 2,
+    mode: str = "lockstep",
+    rt_priority: int = 0,
 ) -> dict[str, Any]:
-    """Run the experiment and write the report; returns results.json's content."""
+    """Run the experiment and write the report; returns results.json's content.
+
+    Parameters
+    ----------
+    config
+        The parameter file.
+    out
+        The report directory.
+    iterations
+        Learning iterations per setting (default: the file's ``experiment.iterations``).
+    sweep
+        Add the offline robustness sweep.
+    say
+        Progress lines.
+    workers
+        Processes of the sweep.
+    mode
+        ``lockstep`` or ``realtime``.
+    rt_priority
+        Real time: SCHED_FIFO priority of joint_sim and the controller (0: ordinary).
+
+    Raises
+    ------
+    ConfigError
+        If the configuration or an argument is invalid.
+    """
     start = time.monotonic()
+    if mode not in ("lockstep", "realtime"):
+        raise ConfigError(f"--mode: expected lockstep or realtime, got {mode!r}")
     loaded = HilcConfig.load(config)
+    if rt_priority:
+        loaded = loaded.updated(
+            {
+                node: {"realtime": {"priority": rt_priority}}
+                for node in (names.JOINT_SIM, names.CONTROLLER)
+            }
+        )
     common, sim, exp = loaded.common, loaded.sim, loaded.experiment
     iterations = exp.iterations if iterations is None else iterations
     ilc_base = loaded.learner.ilc
@@ -222,7 +271,9 @@ def run_experiment(
     results: dict[str, Any] = {
         "schema": "hilc.results/2",
         "config": {"path": str(config), "parameters": loaded.file.to_mapping()},
+        "mode": mode,
         "iterations": iterations,
+        "n_samples": common.n_samples,
         "quantization_floor": {"count": floor.count, "rms": floor.rms, "max": floor.max},
         "cases": {},
     }
@@ -250,6 +301,7 @@ def run_experiment(
                 run_dir,
                 exp.trial_timeout * (iterations + 1),
                 say,
+                mode,
             )
             metrics, series = analyse_trials(_read_bags(bags, common), common, ilc, case.nominal)
             case_data["settings"][setting] = {
@@ -328,10 +380,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="experiment",
         description=(
-            "Reproduce the paper's experiment through the hilc ROS 2 node graph (lockstep) "
-            "and write a report: plots, results.json and README.md."
+            "Reproduce the paper's experiment through the hilc ROS 2 node graph and write a "
+            "report: plots, results.json and README.md."
         ),
-        epilog="Example: experiment --config config/hilc.yaml --out report --sweep",
+        epilog=(
+            "Examples:\n  experiment --config config/hilc.yaml --out report --sweep\n"
+            "  experiment --mode realtime --rt-priority 50 --out report_rt"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
         "--config", type=Path, default=None, help="parameter file (default: the installed one)"
@@ -344,6 +400,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--sweep", action="store_true", help="add the robustness sweep over every sign combination"
     )
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="sweep processes")
+    parser.add_argument(
+        "--mode",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep (deterministic, the default) or realtime (wall-clock 1 kHz)",
+    )
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="realtime: SCHED_FIFO priority 1-99 of joint_sim and the controller (0: "
+        "ordinary scheduling; needs the privilege, else a warning)",
+    )
     args = parser.parse_args(argv)
     configure_ros_network()
     try:
@@ -355,6 +425,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.iterations,
             args.sweep,
             workers=args.workers,
+            mode=args.mode,
+            rt_priority=args.rt_priority,
         )
     except ConfigError as exc:
         print(f"experiment: invalid configuration: {exc}", file=sys.stderr)

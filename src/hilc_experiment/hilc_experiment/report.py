@@ -164,11 +164,18 @@ def plot_model_following(series: Mapping[str, SettingSeries], case: str, path: P
     return _save(fig, path)
 
 
+#: The per-trial counts of a real-time trial that the report shows (TrialQuality's names).
+REALTIME_COUNTS = ("commands_late", "commands_missing", "samples_lost", "torque_repaired")
+
+
 def plot_metrics(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
-    """RMS and max load error per iteration, every setting and case (log scale)."""
+    """RMS and max load error per iteration, every setting and case (log scale); in real
+    time a third row: the commands the plant did not apply and the samples lost, per trial."""
     cases = list(results["cases"])
+    realtime = results.get("mode") == "realtime"
+    rows = 3 if realtime else 2
     fig, axes = plt.subplots(
-        2, len(cases), figsize=(5.5 * len(cases), 7), squeeze=False, sharey="row"
+        rows, len(cases), figsize=(5.5 * len(cases), 3.5 * rows), squeeze=False, sharey="row"
     )
     for col, case in enumerate(cases):
         for key, run in results["cases"][case]["settings"].items():
@@ -181,6 +188,12 @@ def plot_metrics(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
                     ms=3,
                     label=NAMES.get(key, key),
                 )
+            if realtime:
+                counts = [m.get("counts", {}) for m in run["iterations"]]
+                bad = [c.get("commands_late", 0) + c.get("commands_missing", 0) for c in counts]
+                lost = [c.get("samples_lost", 0) for c in counts]
+                line = axes[2][col].plot(its, bad, "o-", ms=3, label=f"{NAMES.get(key, key)}")
+                axes[2][col].plot(its, lost, "x:", ms=4, color=line[0].get_color())
         for row, (field, ref) in enumerate((("RMS", floor.rms), ("max", floor.max))):
             ax = axes[row][col]
             ax.axhline(ref, color="k", ls=":", lw=0.8, label=f"quantization floor ({field})")
@@ -189,7 +202,39 @@ def plot_metrics(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
             ax.set_ylabel(f"{field} [rad] (load encoder)")
             ax.grid(alpha=0.3, which="both")
             ax.legend(fontsize=7)
+        if realtime:
+            ax = axes[2][col]
+            ax.set_title("real time: commands not applied (o, late + missing), samples lost (x)")
+            ax.set_xlabel("iteration")
+            ax.set_ylabel("samples per trial")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
     return _save(fig, path)
+
+
+def realtime_table(results: Mapping[str, Any]) -> str:
+    """Markdown table: per case and setting, the real-time counts summed over the trials
+    and those of the worst trial."""
+    lines = [
+        "| case | setting | trials | samples per trial | "
+        + " | ".join(f"{k.replace('_', ' ')} (total / worst trial)" for k in REALTIME_COUNTS)
+        + " |",
+        "|---|---|---|---|" + "---|" * len(REALTIME_COUNTS),
+    ]
+    n = results.get("n_samples", 0)
+    for case, case_data in results["cases"].items():
+        for key, run in case_data["settings"].items():
+            counts = [m.get("counts", {}) for m in run["iterations"]]
+            cells = []
+            for name in REALTIME_COUNTS:
+                values = [int(c.get(name, 0)) for c in counts]
+                cells.append(f"{sum(values)} / {max(values, default=0)}")
+            lines.append(
+                f"| {CASE_TITLES.get(case, case)} | {NAMES.get(key, key)} | {len(counts)} | {n} | "
+                + " | ".join(cells)
+                + " |"
+            )
+    return "\n".join(lines)
 
 
 def plot_sweep(sweep: Mapping[str, Sequence[float]], floor: Floor, path: Path) -> Path:
@@ -273,8 +318,8 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
     lines = [
         "# hilc report: the paper's experiment through the ROS 2 node graph",
         "",
-        f"Initial run plus {results['iterations']} iterations per setting, lockstep, measured "
-        "through the load encoder (one count = "
+        f"Initial run plus {results['iterations']} iterations per setting, "
+        f"{results.get('mode', 'lockstep')}, measured through the load encoder (one count = "
         f"{floor.count:.3e} rad; quantization floor RMS {floor.rms:.3e}, max {floor.max:.3e} rad).",
         f"Wall time {results['wall_time_s']:.0f} s.",
         "",
@@ -288,6 +333,19 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
         "## Ranking of the three settings (final RMS, best first)",
         "",
     ]
+    if results.get("mode") == "realtime":
+        lines[-2:-2] = [
+            "## Real time: what each trial lacked (docs/REALTIME.md#gaps)",
+            "",
+            "Commands late: recorded but not applied by the plant (it held the torque before); "
+            "missing: no command answered the sample; samples lost: encoder samples the "
+            "recorder did not get (interpolated); torque repaired: applied torques neither "
+            "reported nor recorded (interpolated). Every trial's counts are in results.json "
+            "(`counts` of each iteration) and in `metrics_per_iteration.png`.",
+            "",
+            realtime_table(results),
+            "",
+        ]
     paper_rank = {
         "accurate": "all three about equal (near the encoder resolution)",
         "model_error": "RefILC(L)+TrqILC(L), RefILC(L), RefILC(L)+TrqILC(M)",

@@ -1,8 +1,9 @@
 """hilc_ros.bag without a ROS graph: writing trial bags and reading them back.
 
-The reader aligns every signal by sample index, reports duplicates, and refuses with a
-clear :class:`BagError` a missing bag or metadata, a bag without the load topic, a
-truncated bag, duplicated samples with different values, another trial's bag, arrays of
+The reader aligns every signal by sample index, reports duplicates, repairs the holes the
+gap policy allows, takes the torque the plant applied, and refuses with a clear
+:class:`BagError` a missing bag or metadata, a bag without the load topic, a truncated bag
+or a trial cut short, duplicated samples with different values, another trial's bag, arrays of
 the wrong length, off-grid stamps, a storage file cut short. It never modifies the bag.
 """
 
@@ -18,6 +19,7 @@ import hilc_ros.bag as bag
 import numpy as np
 import pytest
 import yaml
+from hilc_core.gaps import STRICT, GapPolicy
 from hilc_core.ilc import Feedforward, TrialData
 from hilc_ros.bag import BagError, read_trial, write_trial
 from hilc_ros.protocol import cdr, dt_ns, names, qos
@@ -113,7 +115,8 @@ def test_truncated_bag_names_topic_count_and_first_missing_index(tmp_path: Path)
         read_trial(path, 1, N, DT)
     assert str(err.value) == (
         f"{path}: truncated bag: joint_sim/load_encoder has 120 of {N} samples "
-        f"({N - 120} missing, first missing sample index 120)"
+        f"({N - 120} missing, first missing sample index 120): {N - 120} consecutive from "
+        "sample 120, at most 3 consecutive are repaired"
     )
     # Asked for, the missing samples are NaN and reported.
     rec = read_trial(path, 1, N, DT, allow_missing=True)
@@ -122,6 +125,118 @@ def test_truncated_bag_names_topic_count_and_first_missing_index(tmp_path: Path)
     assert rec.alignment[names.LOAD_ENCODER].missing == tuple(range(120, N))
     assert rec.alignment.n_missing == N - 120
     assert "joint_sim/load_encoder: 80 missing (first 120)" in rec.alignment.summary()
+    assert rec.quality.samples_lost == N - 120
+
+
+def _smooth_trial(n: int = 1000) -> tuple[TrialData, Feedforward]:
+    """Smooth signals (a few hertz at 1 kHz), as a joint's angles and torques are."""
+    t = np.arange(n) * DT
+    motor = np.sin(2 * np.pi * 1.5 * t)[None, :]
+    load = 0.5 * np.cos(2 * np.pi * 2.0 * t)[None, :]
+    torque = np.sin(2 * np.pi * 3.0 * t + 0.3)[None, :]
+    return TrialData(5, motor, load, torque), Feedforward(5, motor.copy(), torque.copy())
+
+
+def test_gap_policy_repairs_short_holes_by_interpolation(tmp_path: Path) -> None:
+    """Up to 3 consecutive lost samples, at most 1 % of the trial, are interpolated; the
+    error of linear interpolation over a gap of h samples is at most h^2 dt^2 max|x''| / 8
+    (3 lost samples: a gap of 4 intervals)."""
+    n = 1000
+    data, ff = _smooth_trial(n)
+    lost_motor = [100, 101, 102, 500, 998]  # a run of 3, single ones
+    lost_load = [0, 700, 701]  # the first sample: held from its neighbour
+    keep = {
+        names.MOTOR_ENCODER: [k for k in range(n) if k not in lost_motor],
+        names.LOAD_ENCODER: [k for k in range(n) if k not in lost_load],
+    }
+    path = write_trial(tmp_path / "b", data, ff, DT, NAMES, samples=keep)
+    rec = read_trial(path, 1, n, DT)
+    curvature = (2 * np.pi * 1.5) ** 2  # max |q''| of the motor signal [rad/s^2]
+    bound = 4**2 * DT**2 * curvature / 8
+    np.testing.assert_allclose(rec.data.motor, data.motor, rtol=0, atol=bound)
+    assert abs(rec.data.load[0, 0] - data.load[0, 1]) == 0.0  # edge: nearest value
+    assert rec.quality.samples_lost == len(lost_motor) + len(lost_load)
+    # A lost motor sample k+1 also lost its report of the torque over interval k; the
+    # recorded command k (applied, in this bag) stands in for it exactly.
+    np.testing.assert_array_equal(rec.data.torque, data.torque)
+    assert rec.quality.torque_repaired == 0
+    repaired = {r.name: r.repaired for r in rec.quality.repairs}
+    assert repaired[names.MOTOR_ENCODER] == tuple(lost_motor)
+    assert repaired[names.LOAD_ENCODER] == tuple(lost_load)
+
+
+def test_gap_policy_refuses_long_or_many_holes(tmp_path: Path) -> None:
+    n = 1000
+    data, ff = _smooth_trial(n)
+    four = [k for k in range(n) if k not in (300, 301, 302, 303)]
+    path = write_trial(tmp_path / "run", data, ff, DT, NAMES, samples={names.LOAD_ENCODER: four})
+    with pytest.raises(BagError, match=r"4 consecutive from sample 300, at most 3 consecutive"):
+        read_trial(path, 1, n, DT)
+    # eleven single holes are more than 1 % of 1000 samples
+    many = [k for k in range(n) if k % 50 != 7 or k > 7 + 50 * 10]
+    assert n - len(many) == 11
+    path = write_trial(tmp_path / "many", data, ff, DT, NAMES, samples={names.MOTOR_ENCODER: many})
+    with pytest.raises(BagError, match=r"1\.10 % of the samples, at most 1 % are repaired"):
+        read_trial(path, 1, n, DT)
+    # A stricter or looser policy is the caller's choice.
+    with pytest.raises(BagError, match="at most 0 consecutive"):
+        read_trial(path, 1, n, DT, gaps=STRICT)
+    rec = read_trial(path, 1, n, DT, gaps=GapPolicy(max_run=3, max_fraction=0.02))
+    assert rec.quality.samples_lost == 11
+
+
+def test_commands_the_plant_did_not_apply_are_counted_the_applied_torque_is_learned(
+    tmp_path: Path,
+) -> None:
+    """A real-time trial: the plant applied the previous torque where a command came late
+    (recorded, not applied) or never (not recorded); the bag's efforts say what it did."""
+    n = 1000
+    data, ff = _smooth_trial(n)
+    commands = data.torque.copy()
+    applied = data.torque.copy()
+    late, missing = [10, 11, 400], [600, 601, 602, 603, 604, 605]
+    for k in late + missing:
+        applied[:, k] = applied[:, k - 1]  # the plant holds
+    keep = {names.TORQUE_COMMAND: [k for k in range(n) if k not in missing]}
+    ran = TrialData(5, data.motor, data.load, applied)
+    path = write_trial(tmp_path / "b", ran, ff, DT, NAMES, commands=commands, samples=keep)
+    rec = read_trial(path, 1, n, DT)
+    np.testing.assert_array_equal(rec.data.torque, applied)  # what the plant applied
+    assert rec.quality.commands_late == len(late)
+    assert rec.quality.commands_missing == len(missing)
+    assert rec.quality.torque_repaired == 0  # six missing commands: nothing to repair
+    assert np.isnan(rec.commands[:, missing]).all()
+    np.testing.assert_array_equal(rec.commands[:, late], commands[:, late])
+
+
+def test_the_last_interval_is_the_last_command_or_held(tmp_path: Path) -> None:
+    n = 100
+    data, ff = _smooth_trial(n)
+    path = write_trial(tmp_path / "b", data, ff, DT, NAMES)
+    np.testing.assert_array_equal(read_trial(path, 1, n, DT).data.torque, data.torque)
+    keep = {names.TORQUE_COMMAND: range(n - 1)}
+    path = write_trial(tmp_path / "held", data, ff, DT, NAMES, samples=keep)
+    rec = read_trial(path, 1, n, DT)
+    np.testing.assert_array_equal(rec.data.torque[:, :-1], data.torque[:, :-1])
+    assert rec.data.torque[0, -1] == data.torque[0, -2]
+
+
+def test_a_bag_without_efforts_learns_from_the_commands(tmp_path: Path) -> None:
+    n = 100
+    data, ff = _smooth_trial(n)
+    path = write_trial(tmp_path / "v1", data, ff, DT, NAMES, efforts=False)
+    rec = read_trial(path, 1, n, DT)
+    np.testing.assert_array_equal(rec.data.torque, data.torque)
+    assert not rec.quality.applied_from_efforts
+
+
+def test_a_trial_cut_short_is_refused(tmp_path: Path) -> None:
+    n = 100
+    data, ff = _smooth_trial(n)
+    path = write_trial(tmp_path / "b", data, ff, DT, NAMES, trial_done=60)
+    with pytest.raises(BagError, match=r"trial cut short: joint_sim/trial_done says 60 of 100"):
+        read_trial(path, 1, n, DT)
+    assert read_trial(path, 1, n, DT, allow_missing=True).trial_done == 60
 
 
 def test_missing_ground_truth_samples_are_nan_not_an_error(tmp_path: Path) -> None:

@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import threading
 import time
@@ -30,7 +31,7 @@ from hilc_core.ilc import Feedforward
 from hilc_core.params import CommonParams
 from hilc_experiment.orchestrate import find_executable
 from hilc_ros.controller import ControllerParams
-from hilc_ros.protocol import names
+from hilc_ros.protocol import labels, names
 from hilc_ros.protocol.qos import topic_profile
 
 pytestmark = pytest.mark.ros
@@ -278,7 +279,8 @@ def test_lockstep_equals_offline_and_arrays_switch_at_trial_start(rig: tuple[Rig
     assert u1[0, n // 3] == 5.0
     assert u1[0, 2 * n // 3] == -5.0
     labeled = [x for x in r.labels if x != "joint"]
-    assert labeled == [f"sample={k}" for k in range(n)] * 2
+    # each command names its sample and the trial whose arrays computed it
+    assert labeled == [f"sample={k} trial={t}" for t in (11, 12) for k in range(n)]
     assert "trial 11 arrays active from sample 0" in proc.log()
     assert "trial 12 arrays active from sample 0" in proc.log()
 
@@ -360,9 +362,11 @@ def test_help_and_invalid_parameter(tmp_path: Path) -> None:
     assert "watchdog_timeout" in bad.stderr
 
 
-@pytest.mark.parametrize("trigger", ["timer", "sample"])
-def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str, support: Any) -> None:
-    """5 s of the 1 kHz loop against encoder samples at about 1 kHz (no timing asserts).
+@pytest.mark.parametrize("priority", [0, 10])
+def test_realtime_run_reports_tick_statistics(tmp_path: Path, priority: int, support: Any) -> None:
+    """5 s of the 1 kHz loop against encoder samples at about 1 kHz (no timing asserts):
+    every answer names its sample; with a priority, the whole process runs SCHED_FIFO
+    where permitted and says so where not.
 
     The controller and the test node run in the namespace /rt, so that the lockstep
     controller of the other tests does not see these samples: the relative names resolve
@@ -374,7 +378,7 @@ def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str, supp
     common, _ = ParameterFile.read(params).node_config(names.CONTROLLER, ControllerParams)
     args = ["--ros-args", "--params-file", str(params), "-r", "__ns:=/rt"]
     args += ["-p", "mode:=realtime", "-p", "realtime_duration:=5.0"]
-    args += ["-p", f"realtime_trigger:={trigger}"]
+    args += ["-p", f"realtime.priority:={priority}"]
     proc = support.ros.NodeProcess("controller", args, tmp_path / "log")
     h = _test_node(support, "controller_rt_test", namespace="/rt")
     stop = threading.Event()
@@ -382,6 +386,10 @@ def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str, supp
     try:
         r = Rig(h, common, node_name="/rt/controller")
         assert r.wait_ready(), f"controller did not come up:\n{proc.log()}"
+        policies = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{proc.pid}/task")}
+        fifo = bool(priority) and support.ros.may_use_fifo(priority)
+        # every thread, DDS's included
+        assert policies == {os.SCHED_FIFO if fifo else os.SCHED_OTHER}
         n = common.n_samples
         r.next_pub.publish(pack_feedforward(arrays(41, n, seed=11, spikes=False)))
 
@@ -413,24 +421,26 @@ def test_realtime_run_reports_tick_statistics(tmp_path: Path, trigger: str, supp
         for key in ("tick_period_p50_ms", "tick_period_p99_ms", "tick_period_max_ms"):
             assert float(stats[key]) > 0.0
         ticks, answered = int(stats["ticks"]), int(stats["answered"])
-        idle = int(stats["ticks_without_sample"])
-        assert ticks == answered + idle
-        assert 0 < answered <= sent[0]
-        if trigger == "timer":
-            # Deadlines are one period apart: at most 5 s / 1 ms ticks.
-            assert ticks <= 5001
-        else:
-            # A tick per new sample, and without one only two periods after the last tick.
-            assert idle <= 2501
-        assert f"trigger {trigger}" in proc.log()
-        # each real-time command names the sample it was computed from ("joint" only
-        # before the first sample and for the final zero), so a real-time trial's bag
-        # can be aligned by sample
-        labeled = [int(x.split("=")[1]) for x in r.labels if x.startswith("sample=")]
-        assert len(labeled) >= int(stats["answered"])
+        skipped = int(stats["samples_skipped"])
+        assert ticks == answered  # a tick is an answered sample
+        assert answered > 0
+        assert answered + skipped <= sent[0]
+        # each real-time command names the sample it answers ("joint" only for the final
+        # zero), so a real-time trial's bag aligns by sample
+        answers = [labels.parse(x) for x in r.labels if x.startswith("sample=")]
+        labeled = [int(a["sample"]) for a in answers]
+        assert len(labeled) == answered
         assert all(0 <= k < n for k in labeled)
-        assert set(r.labels) - {f"sample={k}" for k in labeled} <= {"joint"}
-        assert "real-time loop done: ticks" in proc.log()
+        assert {a.get("trial") for a in answers} <= {"41", None}  # the arrays' trial
+        assert all(x.startswith("sample=") or x == "joint" for x in r.labels)
+        log = proc.log()  # complete once the process has exited
+        assert "real-time loop done: ticks" in log
+        if fifo:
+            assert f"real-time hardening: SCHED_FIFO {priority}" in log
+        elif priority:
+            assert f"SCHED_FIFO {priority} not applied" in log
+        else:
+            assert "real-time hardening: SCHED_OTHER" in log
     finally:
         stop.set()
         if feeder is not None:

@@ -7,6 +7,7 @@
   results of an uninterrupted run.
 * A node that cannot start fails the run with its name and its log; an invalid parameter
   of any node is refused before anything starts.
+* A real-time run learns from every bag, and its error falls.
 """
 
 from __future__ import annotations
@@ -234,3 +235,51 @@ def test_run_dir_of_a_previous_run_is_refused(shared_run: Any) -> None:
 
     with pytest.raises(ConfigError, match="already holds"):
         run_trials(shared_run.config, shared_run.setting, 1, shared_run.summary.run_dir)
+
+
+def test_realtime_learning_accepts_every_bag_and_the_error_falls(
+    tmp_path: Path, support: Any
+) -> None:
+    """Two learning iterations in real time (wall-clock 1 kHz, no lockstep): every bag is
+    learned from (late and missing commands are counted, the plant's applied torque is
+    learned), and the error falls. No timing is asserted.
+
+    The two 1 kHz nodes run SCHED_FIFO where the test may ask for it, as a lab runs them:
+    with ordinary scheduling on a loaded 2-core machine a third of the commands can miss
+    their sample, a non-repeatable disturbance as large as the error the learning removes
+    (docs/REALTIME.md).
+    """
+    from hilc_ros.bag import read_trial
+
+    config = support.graph.graph_config(tmp_path / "config")
+    common, _ = ParameterFile.read(config).node_config(names.LEARNER, LearnerParams)
+    summary = run_trials_rt(config, tmp_path / "run", support)
+    assert [t.trial_id for t in summary.trials] == [0, 1, 2]
+    for trial in summary.trials:
+        recorded = read_trial(trial.bag, common.n_joints, common.n_samples, common.dt)
+        # the metrics carry the bag's counts, and the torque learned is what was applied
+        assert dict(trial.metrics.counts) == recorded.quality.counts()
+        assert recorded.quality.applied_from_efforts
+        applied = recorded.commands[:, :-1] == recorded.data.torque[:, :-1]
+        late_or_missing = recorded.quality.commands_late + recorded.quality.commands_missing
+        assert int((~applied).sum()) <= late_or_missing
+    rms = [t.metrics.true_load_rms[0] for t in summary.trials]
+    assert rms[2] < rms[0], rms
+
+
+def run_trials_rt(config: Path, run_dir: Path, support: Any) -> Any:
+    """``run_trials --mode realtime`` for two iterations of the shared setting (SCHED_FIFO
+    20 for joint_sim and the controller where permitted)."""
+    from hilc_experiment.orchestrate import run_trials
+
+    priority = 20 if support.ros.may_use_fifo(20) else 0
+    hardening = {"realtime": {"priority": priority}}
+    return run_trials(
+        config,
+        support.graph.SETTING,
+        2,
+        run_dir,
+        mode="realtime",
+        overrides={names.JOINT_SIM: hardening, names.CONTROLLER: hardening},
+        timeout_s=support.graph.STEP_TIMEOUT_S,
+    )

@@ -84,7 +84,7 @@ def _metrics(trial_id: int) -> TrialMetrics:
         ep_rms=(0.1, 0.2),
         gamma_u=(1.0, 1.0),
         gamma_r=(0.5, 0.5),
-        counts={"missing_samples": 0, "duplicated_samples": 0},
+        counts={"samples_lost": 0, "commands_late": 0},
         source=f"/bags/trial_{trial_id}",
     )
 
@@ -241,7 +241,7 @@ def test_session_equals_the_core_update_and_survives_a_restart(
             np.testing.assert_array_equal(step.state.tau_nl, state.tau_nl)
             np.testing.assert_array_equal(step.feedforward.torque, ff.torque)
             assert step.metrics.load_rms == tuple(diag.load_rms.tolist())
-            assert step.metrics.counts == {"missing_samples": 0, "duplicated_samples": 0}
+            assert step.metrics.counts == dict.fromkeys(recorded.quality.counts(), 0)
             true_error = learner.q_ld[:, : common.n_samples] - recorded.true_load
             assert step.metrics.true_load_max == tuple(np.max(np.abs(true_error), axis=-1).tolist())
         with pytest.raises(StateError, match="in use by another process"):

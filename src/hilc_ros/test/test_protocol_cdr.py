@@ -20,21 +20,24 @@ def test_self_check_passes_on_this_middleware() -> None:
 
 
 @pytest.mark.parametrize("n", [1, 3])
-def test_joint_state_template_round_trips(n: int) -> None:
+@pytest.mark.parametrize(("velocities", "efforts"), [(True, False), (False, True), (True, True)])
+def test_joint_state_template_round_trips(n: int, velocities: bool, efforts: bool) -> None:
     rng = np.random.default_rng(n)
     names = [f"j{i}/motor" for i in range(n)]
-    template = cdr.JointStateTemplate(names, velocities=True)
+    template = cdr.JointStateTemplate(names, velocities=velocities, efforts=efforts)
     for _ in range(20):
         ns = int(rng.integers(0, 10**12))
         pos = rng.standard_normal(n).tolist()
-        vel = (1e3 * rng.standard_normal(n)).tolist()
-        msg = deserialize_message(template.render(ns, pos, vel), JointState)
+        vel = (1e3 * rng.standard_normal(n)).tolist() if velocities else []
+        eff = rng.standard_normal(n).tolist() if efforts else []
+        msg = deserialize_message(template.render(ns, pos, vel, eff), JointState)
         assert msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec == ns
         assert list(msg.name) == names
         assert list(msg.position) == pos  # bit for bit
         assert list(msg.velocity) == vel
-        # and the parser reads back what rclpy writes
-        ref = JointState(name=names, position=pos)
+        assert list(msg.effort) == eff
+        # and the parser reads back what rclpy writes (efforts after the positions)
+        ref = JointState(name=names, position=pos, effort=eff)
         ref.header.stamp.sec, ref.header.stamp.nanosec = divmod(ns, 1_000_000_000)
         assert cdr.parse_joint_state(serialize_message(ref)) == (ns, pos)
 

@@ -7,11 +7,14 @@
   :func:`hilc_ros.bag.read_trial` returns; ``metadata.yaml`` says version 9, storage mcap,
   has offered QoS profiles per topic and the trial's custom data.
 * A trial with missing samples closes on ``completion_timeout`` (the log says what is
-  missing; the reader refuses it); ``recorder/stop`` closes a bag early, unannounced.
+  missing; the reader repairs or refuses it); samples no command answered do not hold a
+  bag back; ``recorder/stop`` closes a bag early, unannounced.
 """
 
 from __future__ import annotations
 
+import json
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -324,6 +327,7 @@ def test_records_a_trial_that_reads_back_as_published(rig: tuple[Fake, Any, Path
 def test_timeout_closes_an_incomplete_bag_and_stop_closes_early(
     rig: tuple[Fake, Any, Path],
 ) -> None:
+    from hilc_core.gaps import STRICT
     from hilc_ros.bag import BagError, read_trial
     from hilc_ros.protocol import pack_feedforward
 
@@ -348,12 +352,16 @@ def test_timeout_closes_an_incomplete_bag_and_stop_closes_early(
     assert fake.h.spin_until(
         lambda: fake.status is not None and fake.status[0] == 2 and "trial 3" in fake.status[1]
     ), fake.status
+    # Without repairs the bag is refused; the default policy repairs the lost load sample
+    # and, this plant reporting no applied torque, interpolates the unanswered samples.
     with pytest.raises(BagError, match="truncated bag") as err:
-        read_trial(path, c.n_joints, n, c.dt)
-    assert (
-        f"{TORQUE} has {n - 3} of {n} samples (3 missing, first missing sample index 100)"
-        in str(err.value)
-    )
+        read_trial(path, c.n_joints, n, c.dt, gaps=STRICT)
+    assert f"{LOAD} has {n - 1} of {n} samples (1 missing" in str(err.value)
+    repaired = read_trial(path, c.n_joints, n, c.dt)
+    assert repaired.quality.samples_lost == 1
+    assert repaired.quality.commands_missing == 3
+    assert repaired.quality.torque_repaired == 3
+    assert not np.isnan(repaired.data.torque).any()
     partial = read_trial(path, c.n_joints, n, c.dt, allow_missing=True)
     assert np.isnan(partial.data.torque[0, 100:103]).all()
     assert partial.alignment[TORQUE].missing == (100, 101, 102)
@@ -370,3 +378,36 @@ def test_timeout_closes_an_incomplete_bag_and_stop_closes_early(
     assert Path(fake.recorded[-1]).name == "trial_003"
     meta = yaml.safe_load((bags / "trial_004" / "metadata.yaml").read_text())
     assert meta["rosbag2_bagfile_information"]["custom_data"]["hilc.closed_by"] == "stop"
+
+
+def test_unanswered_samples_do_not_hold_a_bag_back(rig: tuple[Fake, Any, Path]) -> None:
+    """A real-time controller may not answer every sample: with the plant's samples in,
+    the bag closes at the answer to the last sample, or the completion timeout after
+    trial_done, and is complete (the missing commands are listed, no error)."""
+    from hilc_ros.protocol import pack_feedforward
+
+    fake, proc, _bags = rig
+    n = fake.common.n_samples
+    zeros = np.zeros((1, n))
+    for trial_id, skip in ((11, {5, 6, 7}), (12, {5, n - 1})):
+        fake.next_pub.publish(pack_feedforward(Feedforward(trial_id, zeros, zeros)))
+        received = f"trial {trial_id} arrays received"
+        assert fake.h.spin_until(lambda text=received: text in proc.log())
+        assert fake.start().success
+        announced = len(fake.recorded)
+        begun = time.monotonic()
+        fake.publish_trial(make_trial(n, seed=trial_id), skip={TORQUE: skip})
+        assert fake.h.spin_until(lambda count=announced: len(fake.recorded) > count, 20.0), (
+            proc.log()
+        )
+        took = time.monotonic() - begun
+        path = Path(fake.recorded[-1])
+        assert path.name == f"trial_{trial_id:03d}"
+        meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert meta["custom_data"]["hilc.closed_by"] == "complete"
+        missing = json.loads(meta["custom_data"]["hilc.missing"])
+        assert missing == {TORQUE: {"missing": len(skip), "first": 5}}
+        assert f"{len(skip)} sample(s) never answered by a command" in proc.log()
+        if n - 1 in skip:  # no answer to the last sample: the bag waited for it
+            assert took >= COMPLETION_TIMEOUT
+    assert fake.h.spin_until(lambda: fake.status is not None and fake.status[0] == 0)

@@ -5,9 +5,11 @@ names relative to the node's namespace:
 
 * publishes ``joint_sim/motor_encoder`` and ``joint_sim/load_encoder`` (JointState,
   names ``<joint>/motor`` and ``<joint>/load``, whole encoder counts in rad, stamped with
-  the sample's trial time ``k dt``), ``joint_sim/ground_truth`` (SIMULATION ONLY: true
-  angles and velocities), ``joint_sim/trial_done`` (UInt32, the number of samples
-  published) and its status on ``/diagnostics``;
+  the sample's trial time ``k dt``; the motor sample's ``effort`` is the torque applied
+  over the interval that ends at it [N m], as a drive reports its applied effort),
+  ``joint_sim/ground_truth`` (SIMULATION ONLY: true angles and velocities),
+  ``joint_sim/trial_done`` (UInt32, the number of samples published) and its status on
+  ``/diagnostics``;
 * subscribes ``controller/torque_command`` (Float64MultiArray, one torque per joint [N m];
   ``layout.dim[0].label == "sample=<k>"`` names the sample it answers);
 * serves ``joint_sim/reset`` and ``joint_sim/start_trial`` (std_srvs/Trigger).
@@ -24,14 +26,22 @@ lockstep (default)
     (times real time, 0 = unlimited) holds sample k back until ``k dt / max_speed`` after
     the start. If no answer comes within ``lockstep_timeout`` seconds of wall time the
     trial is aborted (``trial_done`` carries the number of samples published).
-    ``start_trial`` is refused until ``lockstep_subscribers`` readers of the motor encoder
-    (and one fewer of the load encoder) and a writer of the command are matched: a sample
-    0 sent earlier would be lost to that reader, and the trial would stall.
+
+In both modes ``start_trial`` is refused until ``lockstep_subscribers`` readers of the
+motor encoder (and one fewer of the load encoder) and a writer of the command are
+matched: a sample 0 sent earlier would be lost to that reader (in lockstep the trial
+would stall).
 realtime
-    A wall-clock 1 kHz loop in its own thread (the executor spins in the main thread)
-    publishes sample k at ``t_start + k dt``, integrates it at ``t_start + (k+1) dt`` with
-    the latest torque, and counts commands that are late (answer an earlier sample) or
-    missing (none since the previous sample; the last torque is held), and loop overruns.
+    A wall-clock 1 kHz loop (:class:`hilc_ros.framework.realtime.RealtimeLoop`) runs each
+    trial in the main thread, outside any callback: it publishes sample k at
+    ``t_start + k dt``, sleeps to the absolute deadline ``t_start + (k+1) dt``, takes the
+    newest command that arrived (from a subscription of the executor-less companion node
+    ``joint_sim_rt``), integrates with it and publishes sample k+1. A command that answers
+    an earlier sample is late, none since the previous deadline is missing; either way
+    the plant applies the newest torque it has (holds the last one), and the next motor
+    sample reports what it applied. Between trials, and for a moment every 100 samples,
+    the executor serves the services and timers. ``realtime.*``: SCHED_FIFO priority, CPU
+    affinity, memory locking (the whole process), no garbage collection during a trial.
 
 Speed: the lockstep handshake runs in the subscription callback of the EventsExecutor, and
 the hot-loop messages are built and parsed in serialized form (:mod:`hilc_ros.protocol.cdr`,
@@ -47,18 +57,19 @@ from __future__ import annotations
 
 import array
 import math
-import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from hilc_ros.framework import ERROR, OK, WARN, Counters, HilcNode, NodeSpec, Status
+from hilc_ros.framework import ERROR, OK, STOP, WARN, Counters, HilcNode, NodeSpec, Status, spin
 from hilc_ros.framework import main as run_node
+from hilc_ros.framework.realtime import RealtimeLoop, hot_path_node
 from hilc_ros.protocol import cdr, labels, names
 from hilc_ros.protocol.qos import topic_profile
 from hilc_ros.protocol.stamps import dt_ns
 from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.executors import Executor
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt32
 from std_srvs.srv import Trigger
@@ -67,6 +78,9 @@ from .params import NODE_NAME, SimParams
 from .plant import JointSimulator, Reading
 
 _LOG_THROTTLE_S = 1.0
+#: Real-time trial: the executor serves the node's services and timers every this many
+#: samples, right after a sample is published (where the slack before the deadline is).
+SERVE_EVERY = 100
 #: Publishers without the default QoS-event handlers: each handler is a waitable the
 #: executor visits on every iteration, and the protocol's RELIABLE VOLATILE publishers are
 #: compatible with every subscriber QoS but TRANSIENT_LOCAL.
@@ -126,14 +140,14 @@ class JointSimNode(HilcNode):
         self._dt_ns = dt_ns(self.dt)
         self.realtime = self.sim.mode == "realtime"
         self.stats = TrialCounters()
-        self._lock = threading.Lock()
         self._running = False
+        self._start_pending = False  # realtime: start_trial accepted, the loop not begun
         self._aborted = False
         self._k = 0  # samples integrated in the running trial
-        self._awaited = labels.label(labels.SAMPLE, 0)  # lockstep: the answer awaited
+        self._awaited = 0  # lockstep: the sample whose answer is awaited
         self._last_publish = time.monotonic()
         self._hold = [0.0] * self.n_joints  # last valid torque
-        self._latest: list[float] | None = None  # realtime: newest command since a tick
+        self._applied = [0.0] * self.n_joints  # torque over the interval just integrated
         self._zero = [0.0] * self.n_joints
         self._trial_start = time.monotonic()
         speed = self.sim.lockstep_max_speed
@@ -143,9 +157,9 @@ class JointSimNode(HilcNode):
         self._load_msg = JointState(name=names.side_names(joints, names.LOAD_SIDE))
         self._truth_msg = JointState(name=names.truth_names(joints))
         self._templates: tuple[cdr.JointStateTemplate, ...] | None = None
-        self._start_event = threading.Event()
-        self._stop_event = threading.Event()
-        self._loop_thread: threading.Thread | None = None
+        self._hot: Any = None  # realtime: the executor-less node of the command subscription
+        self.loop: RealtimeLoop | None = None
+        self._executor: Executor | None = None
         self.diagnostics.add("commands", self._status)
 
     # ------------------------------------------------------------------ lifecycle
@@ -165,12 +179,24 @@ class JointSimNode(HilcNode):
         )
         if cdr.usable(self.log.warning):
             self._templates = (
-                cdr.JointStateTemplate(self._motor_msg.name),
+                cdr.JointStateTemplate(self._motor_msg.name, efforts=True),
                 cdr.JointStateTemplate(self._load_msg.name),
                 cdr.JointStateTemplate(self._truth_msg.name, velocities=True),
             )
         commands = topic_profile(names.TORQUE_COMMAND, self.n_samples)
-        if self._templates is not None:
+        if self.realtime:
+            # The loop takes the commands itself: on a node no executor spins.
+            self._hot = hot_path_node(self)
+            self._torque_sub = self._hot.create_subscription(
+                Float64MultiArray,
+                self.resolve_topic_name(names.TORQUE_COMMAND),
+                lambda _msg: None,
+                commands,
+                raw=True,
+            )
+            self.loop = RealtimeLoop(self.sim.realtime, self._dt_ns, self.n_samples + 1)
+            self.log.info(f"real-time hardening: {self.loop.harden(self.log.warning)}")
+        elif self._templates is not None:
             self._torque_sub = self.create_subscription(
                 Float64MultiArray, names.TORQUE_COMMAND, self._on_torque_raw, commands, raw=True
             )
@@ -180,12 +206,7 @@ class JointSimNode(HilcNode):
             )
         self.create_service(Trigger, names.RESET, self._on_reset)
         self.create_service(Trigger, names.START_TRIAL, self._on_start)
-        if self.realtime:
-            self._loop_thread = threading.Thread(
-                target=self._realtime_loop, name="joint_sim_1kHz", daemon=True
-            )
-            self._loop_thread.start()
-        else:
+        if not self.realtime:
             self.create_timer(0.1, self._on_watchdog)
         self.log.info(
             f"configured: {self.sim.mode}, {self.n_joints} joint(s) "
@@ -194,18 +215,24 @@ class JointSimNode(HilcNode):
         )
 
     def deactivate(self) -> None:
-        with self._lock:
-            if self._running:
-                self._end_trial(self._k + (0 if self.realtime else 1), "stopped (deactivated)")
+        self._start_pending = False
+        if self._running:
+            self._end_trial(self._k + (0 if self.realtime else 1), "stopped (deactivated)")
+
+    def run(self, executor: Executor) -> None:
+        """Spin the executor; in real-time mode a started trial runs here, between spins."""
+        self._executor = executor
+        spin(self, executor, STOP, after=self._run_pending_trial if self.realtime else None)
 
     # ------------------------------------------------------------------ publishing
     def _publish_sample(self, reading: Reading) -> None:
         """Publish sample k: the motor encoder first (the controller's round trip starts
-        there), then the load encoder and the ground truth, all stamped k dt."""
+        there), then the load encoder and the ground truth, all stamped k dt. The motor
+        sample reports the torque applied over the interval that ends at it."""
         ns = self.plant.sample_index * self._dt_ns
         if self._templates is not None:
             motor_t, load_t, truth_t = self._templates
-            self._pub_motor.publish(motor_t.render(ns, reading.motor.tolist()))
+            self._pub_motor.publish(motor_t.render(ns, reading.motor.tolist(), (), self._applied))
             self._pub_load.publish(load_t.render(ns, reading.load.tolist()))
             self._pub_truth.publish(truth_t.render(ns, *self._truth_arrays(reading)))
         else:
@@ -216,6 +243,8 @@ class JointSimNode(HilcNode):
             ):
                 msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
                 msg.position = array.array("d", values.tolist())
+                if msg is self._motor_msg:
+                    msg.effort = array.array("d", self._applied)
                 pub.publish(msg)
             g = self._truth_msg
             g.header.stamp.sec, g.header.stamp.nanosec = sec, nanosec
@@ -233,6 +262,14 @@ class JointSimNode(HilcNode):
         vel[0::2] = reading.true_motor_velocity.tolist()
         vel[1::2] = reading.true_load_velocity.tolist()
         return pos, vel
+
+    def _step(self, torque: list[float]) -> Reading:
+        """Integrate one sample interval with ``torque`` (which the next sample reports)."""
+        self._applied = torque
+        reading = self.plant.step(torque)
+        self._k += 1
+        self.stats.samples = self._k
+        return reading
 
     def _end_trial(self, published: int, reason: str) -> None:
         self._running = False
@@ -281,10 +318,8 @@ class JointSimNode(HilcNode):
         self._on_command(label, values)
 
     def _on_command(self, label: str, values: list[float]) -> None:
-        if self.realtime:
-            self._on_command_realtime(label, values)
-            return
-        if not self._running or label != self._awaited:
+        """Lockstep: integrate the awaited sample with its torque, publish the next."""
+        if not self._running or labels.value(label, labels.SAMPLE) != self._awaited:
             self.stats.ignored_commands += 1
             return
         self.stats.commands += 1
@@ -293,91 +328,65 @@ class JointSimNode(HilcNode):
             torque = self._fallback()
         else:
             self._hold = torque
-        reading = self.plant.step(torque)
-        self._k += 1
-        self.stats.samples = self._k
+        reading = self._step(torque)
         if self._k >= self.n_samples:
             self._end_trial(self._k, "done")
             return
-        self._awaited = labels.label(labels.SAMPLE, self.plant.sample_index)
+        self._awaited = self.plant.sample_index
         if self._min_period > 0.0:  # lockstep_max_speed: hold sample k back until its time
             delay = self._trial_start + self._k * self._min_period - time.monotonic()
             if delay > 0.0:
                 time.sleep(delay)
         self._publish_sample(reading)
 
-    def _on_command_realtime(self, label: str, values: list[float]) -> None:
-        with self._lock:
-            if not self._running:
-                self.stats.ignored_commands += 1
-                return
-            k = self.plant.sample_index
-            answers = labels.value(label, labels.SAMPLE)
-            if answers is not None and answers > k:
-                self.stats.ignored_commands += 1
-                return
-            self.stats.commands += 1
-            if answers is not None and answers < k:
-                self.stats.late_commands += 1
-            torque = self._valid_torque(values)
-            if torque is None:
-                torque = list(self._fallback())
-            else:
-                self._hold = torque
-            self._latest = torque
-
     # ------------------------------------------------------------------ services
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        with self._lock:
-            if self._running:
-                response.success = False
-                response.message = "refused: a trial is running"
-                return response
-            self.plant.reset()
-            self._hold = [0.0] * self.n_joints
+        if self._running or self._start_pending:
+            response.success = False
+            response.message = "refused: a trial is running"
+            return response
+        self.plant.reset()
+        self._hold = [0.0] * self.n_joints
+        self._applied = [0.0] * self.n_joints
         response.success = True
         response.message = "plant at rest, t = 0"
         return response
 
     def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        with self._lock:
-            if not self._active:
-                response.success = False
-                response.message = "refused: joint_sim is not active"
-                return response
-            if self._running:
-                response.success = False
-                response.message = "refused: a trial is running"
-                return response
-            wanted = self.sim.lockstep_subscribers
-            motor = self._pub_motor.get_subscription_count()
-            load = self._pub_load.get_subscription_count()
-            if not self.realtime and not (
-                motor >= wanted and load >= wanted - 1 and self._torque_sub.get_publisher_count()
-            ):
-                # sample 0 is VOLATILE: published before a reader is matched by this
-                # writer (the graph shows endpoints earlier), it is lost to that reader;
-                # the controller's loss stalls the trial, a recorder's truncates the bag.
-                # The caller retries.
-                response.success = False
-                response.message = (
-                    f"refused: readers not matched yet (subscribers of {names.MOTOR_ENCODER}: "
-                    f"{motor} of {wanted}, of {names.LOAD_ENCODER}: {load} of {wanted - 1}; "
-                    f"publishers of {names.TORQUE_COMMAND}: "
-                    f"{self._torque_sub.get_publisher_count()})"
-                )
-                return response
-            self.stats.reset()
-            self._aborted = False
-            self._k = 0
-            self._awaited = labels.label(labels.SAMPLE, self.plant.sample_index)
-            self._latest = None
+        if not self._active:
+            response.success = False
+            response.message = "refused: joint_sim is not active"
+            return response
+        if self._running or self._start_pending:
+            response.success = False
+            response.message = "refused: a trial is running"
+            return response
+        wanted = self.sim.lockstep_subscribers
+        motor = self._pub_motor.get_subscription_count()
+        load = self._pub_load.get_subscription_count()
+        commands = self._torque_sub.get_publisher_count()
+        if not (motor >= wanted and load >= wanted - 1 and commands):
+            # sample 0 is VOLATILE: published before a reader is matched by this writer
+            # (the graph shows endpoints earlier), it is lost to that reader; the
+            # controller's loss stalls a lockstep trial, a recorder's leaves a hole. The
+            # caller retries.
+            response.success = False
+            response.message = (
+                f"refused: readers not matched yet (subscribers of {names.MOTOR_ENCODER}: "
+                f"{motor} of {wanted}, of {names.LOAD_ENCODER}: {load} of {wanted - 1}; "
+                f"publishers of {names.TORQUE_COMMAND}: {commands})"
+            )
+            return response
+        self.stats.reset()
+        self._aborted = False
+        self._k = 0
+        self._awaited = self.plant.sample_index
+        self._trial_start = time.monotonic()
+        if self.realtime:
+            self._start_pending = True  # the loop starts once this reply is sent
+        else:
             self._running = True
-            self._trial_start = time.monotonic()
-            if self.realtime:
-                self._start_event.set()
-            else:
-                self._publish_sample(self.plant.reading)
+            self._publish_sample(self.plant.reading)
         response.success = True
         response.message = f"trial of {self.n_samples} samples started ({self.sim.mode})"
         return response
@@ -391,62 +400,102 @@ class JointSimNode(HilcNode):
             self.stats.missing_commands += 1
             self._aborted = True
             self.log.error(
-                f"no {names.TORQUE_COMMAND} answering {self._awaited} within {timeout:g} s: "
+                f"no {names.TORQUE_COMMAND} answering sample {self._awaited} within {timeout:g} s: "
                 "aborting the trial"
             )
             self._end_trial(self._k + 1, "aborted")
 
-    # ------------------------------------------------------------------ realtime loop
-    def _realtime_loop(self) -> None:
-        period = self.dt
-        while not self._stop_event.is_set():
-            if not self._start_event.wait(timeout=0.1):
+    # ------------------------------------------------------------------ realtime trial
+    def _run_pending_trial(self) -> None:
+        if self._start_pending:
+            self._start_pending = False
+            self._running = True
+            self._realtime_trial()
+
+    def _newest_command(self, k: int) -> list[float] | None:
+        """Take every command that arrived; the newest valid one answering sample <= k.
+
+        Counts commands, late ones (the newest answers an earlier sample), ignored ones
+        (they answer no sample, or a later one) and invalid ones.
+        """
+        take = self._torque_sub.handle.take_message
+        newest: list[float] | None = None
+        newest_k = -1
+        while True:
+            got = take(Float64MultiArray, True)
+            if got is None:
+                break
+            try:
+                label, values = cdr.parse_float64_multiarray(got[0])
+            except ValueError as exc:
+                self._valid_torque(None, str(exc))
                 continue
-            self._start_event.clear()
-            t_start = time.monotonic()
-            with self._lock:
-                self._publish_sample(self.plant.reading)
+            answers = labels.value(label, labels.SAMPLE)
+            if answers is None or answers > k:
+                self.stats.ignored_commands += 1
+                continue
+            self.stats.commands += 1
+            torque = self._valid_torque(values)
+            if torque is None:
+                torque = list(self._fallback())
+            else:
+                self._hold = torque
+            if answers >= newest_k:
+                newest, newest_k = torque, answers
+        if newest is not None and newest_k < k:
+            self.stats.late_commands += 1
+        return newest
+
+    def _realtime_trial(self) -> None:
+        """One trial on the wall clock: sample k at t0 + k dt, integrated at t0 + (k+1) dt.
+
+        The schedule is absolute: a late wake-up (an overrun, counted) is caught up by
+        the following deadlines, so the trial lasts ``n_samples dt`` as a plant's would.
+        """
+        loop = self.loop
+        assert loop is not None
+        period = self._dt_ns
+        ticks = loop.ticks
+        executor = self._executor
+        self._newest_command(-1)  # what came between trials answers no sample of this one
+        with loop.trial():
+            t0 = time.monotonic_ns()
+            self._publish_sample(self.plant.reading)
             for k in range(self.n_samples):
-                deadline = t_start + (k + 1) * period
-                delay = deadline - time.monotonic()
-                if delay > 0.0:
-                    time.sleep(delay)
-                elif -delay > period:
+                deadline = t0 + (k + 1) * period
+                loop.sleep_until(deadline)
+                now = time.monotonic_ns()
+                ticks.record(now, deadline)
+                if now - deadline > period:
                     self.stats.overruns += 1
-                if self._stop_event.is_set():
-                    return
-                with self._lock:
-                    if not self._running:
-                        break
-                    lateness = time.monotonic() - deadline
-                    self.stats.max_lateness_s = max(self.stats.max_lateness_s, lateness)
-                    if self._latest is None:
-                        self.stats.missing_commands += 1
-                        torque = self._hold
-                    else:
-                        torque = self._latest
-                    self._latest = None
-                    reading = self.plant.step(torque)
-                    self._k = k + 1
-                    self.stats.samples = k + 1
-                    if k + 1 < self.n_samples:
-                        self._publish_sample(reading)
-            with self._lock:
-                if self._running:
-                    self._end_trial(self.n_samples, "done")
+                if not self._running or self.stopping:
+                    break
+                torque = self._newest_command(k)
+                if torque is None:
+                    self.stats.missing_commands += 1
+                    torque = self._applied  # the plant holds the torque it applies
+                reading = self._step(torque)
+                if self._k < self.n_samples:
+                    self._publish_sample(reading)
+                    if executor is not None and self._k % SERVE_EVERY == 0:
+                        loop.serve(executor)
+        self.stats.max_lateness_s = float(ticks.summary().get("late_max_ms", 0.0)) * 1e-3
+        if self._running:
+            self._end_trial(self._k, "done")
 
     def close(self) -> None:
-        """Stop the real-time loop thread (if any) and wait for it."""
-        self._stop_event.set()
-        if self._loop_thread is not None:
-            self._loop_thread.join(timeout=2.0)
-            self._loop_thread = None
+        """Release the companion node of the real-time loop."""
+        if self._hot is not None:
+            self._hot.destroy_node()
+            self._hot = None
 
     def _status(self) -> Status:
         s = self.stats
         values: dict[str, str] = s.values()
         values["mode"] = self.sim.mode
         values["running"] = str(self._running).lower()
+        if self.loop is not None and self.loop.report is not None:
+            values["realtime"] = str(self.loop.report)
         problems = s.total("invalid_commands", "late_commands", "missing_commands", "overruns")
         what = "trial running" if self._running else ("idle" if self._active else "inactive")
         if self._aborted:

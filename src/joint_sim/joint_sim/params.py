@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hilc_core.config import ConfigError, param, per_joint
-from hilc_core.params import ModelParams
+from hilc_core.params import ModelParams, RealtimeParams
 
 #: The node name, and the name of its section in a parameter file.
 NODE_NAME = "joint_sim"
@@ -199,6 +199,7 @@ class SimParams:
     spring_rig: SpringRigParams = field(default_factory=SpringRigParams)
     noise: NoiseParams = field(default_factory=NoiseParams)
     encoders: EncoderParams = field(default_factory=EncoderParams)
+    realtime: RealtimeParams = field(default_factory=RealtimeParams)
 
     def for_joints(self, n_joints: int) -> SimParams:
         """A copy whose per-joint lists all have ``n_joints`` entries.
@@ -219,6 +220,8 @@ def _broadcast(config: Any, n_joints: int, prefix: str) -> Any:
     changes: dict[str, Any] = {}
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
+        if isinstance(value, RealtimeParams):
+            continue  # the process's, not per joint
         name = prefix + f.name
         if dataclasses.is_dataclass(value):
             changes[f.name] = _broadcast(value, n_joints, name + ".")

@@ -118,7 +118,11 @@ class TrialReport:
         m = self.metrics
         rms = "/".join(f"{v:.3e}" for v in m.load_rms)
         peak = "/".join(f"{v:.3e}" for v in m.load_max)
-        return f"trial {self.trial_id}: load RMS {rms} rad, max {peak} rad ({self.elapsed_s:.1f} s)"
+        gaps = "".join(f", {k.replace('_', ' ')} {v}" for k, v in m.counts.items() if v)
+        return (
+            f"trial {self.trial_id}: load RMS {rms} rad, max {peak} rad{gaps} "
+            f"({self.elapsed_s:.1f} s)"
+        )
 
 
 @dataclass(frozen=True)
@@ -330,6 +334,13 @@ def run_trials(
     )
 
 
+def _priority_overrides(priority: int) -> dict[str, Mapping[str, Any]]:
+    """The ``realtime.priority`` of the two nodes on the 1 kHz path (none if 0)."""
+    if not priority:
+        return {}
+    return {node: {"realtime.priority": priority} for node in (names.JOINT_SIM, names.CONTROLLER)}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``run_trials`` CLI; returns the exit code (2: bad configuration, 1: run failed)."""
     parser = argparse.ArgumentParser(
@@ -354,6 +365,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--run-dir", type=Path, required=True, help="a new run directory")
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="realtime mode: SCHED_FIFO priority 1-99 of joint_sim and the controller "
+        "(their realtime.priority; 0: ordinary scheduling; needs the privilege, else a "
+        "warning)",
+    )
+    parser.add_argument(
         "--namespace", default="/", help="the graph's namespace, e.g. /rig1 (default /)"
     )
     parser.add_argument(
@@ -368,6 +388,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.iterations,
             args.run_dir,
             mode=args.mode,
+            overrides=_priority_overrides(args.rt_priority),
             progress=lambda report: print(report, flush=True),
             timeout_s=args.timeout,
             namespace=args.namespace,

@@ -1,15 +1,34 @@
-"""Reading trial bags: every signal aligned by sample index, every gap reported.
+"""Reading trial bags: every signal aligned by sample index, every gap counted or repaired.
 
 :func:`read_trial` (the learner, the replay, the report) deserializes with rclpy and
 parses layouts only through :mod:`hilc_ros.protocol`; it aligns every signal by sample
-index, reports missing and duplicated samples per topic, and raises :class:`BagError`
-with a message that says what is wrong. It opens the bag read-only and never changes it.
-The trial id comes from the recorded ``learner/next_trial`` itself, so a bag copied
-without its custom data (rosbag2 version 8, other tools) still reads.
+index, takes the torque the plant applied from the motor samples' efforts, repairs the
+holes the gap policy allows (:mod:`hilc_core.gaps`), counts everything in a
+:class:`TrialQuality`, and raises :class:`BagError` with a message that says what is
+wrong. It opens the bag read-only and never changes it. The trial id comes from the
+recorded ``learner/next_trial`` itself, so a bag copied without its custom data (rosbag2
+version 8, other tools) still reads.
+
+The gap policy (docs/REALTIME.md#gaps):
+
+* encoder samples the recorder lost: interpolated within :class:`hilc_core.gaps.GapPolicy`
+  (3 consecutive samples, 1 % of the trial by default), else the bag is refused;
+* commands the plant never got in time: nothing to repair, the plant applied (and
+  reported) another torque; counted as late (recorded, not applied) or missing (never
+  recorded);
+* the applied torque: motor sample k+1 reports the interval from k to k+1; the last
+  interval, which no sample reports, is the command answering the last sample (what the
+  plant applies when it arrives in time; exact in lockstep) or, without one, the torque
+  before it (what the plant holds); an interval whose reporting sample was lost takes its
+  recorded command, else it is interpolated as an encoder sample would be;
+* a trial cut short (``trial_done`` below the trial's length) is refused;
+* ground truth: repaired within the same policy, else left NaN (nothing learns from it).
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
 import struct
 from collections.abc import Iterator, Mapping
@@ -19,15 +38,16 @@ from typing import Any
 
 import numpy as np
 import yaml
+from hilc_core.gaps import GapError, GapPolicy, Repair, fill_gaps
 from hilc_core.ilc import Feedforward, TrialData
-from hilc_core.types import FloatArray
+from hilc_core.types import BoolArray, FloatArray
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader, ReaderError
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt32
 
-from ..protocol import MessageError, names, stamps
-from ..protocol.messages import answered_sample, unpack_feedforward
+from ..protocol import MessageError, labels, names, stamps
+from ..protocol.messages import command_label, unpack_feedforward
 from .errors import BagError
 from .layout import KEY_DT, KEY_N_SAMPLES, KEY_NAMESPACE, KEY_TRIAL_ID, resolve
 from .writer import Values
@@ -97,6 +117,63 @@ class AlignmentReport:
 
 
 @dataclass(frozen=True)
+class TrialQuality:
+    """What a trial's bag lacked, and what was done about it (counts per trial).
+
+    Attributes
+    ----------
+    samples_lost
+        Encoder samples (motor or load) the bag lacks: lost on the way to the recorder,
+        repaired by interpolation.
+    commands_missing
+        Samples no torque command in the bag answers (the controller never answered them,
+        or the recorder lost the answer).
+    commands_late
+        Samples whose recorded command the plant did not apply (it came too late; the
+        plant held the torque before it).
+    torque_repaired
+        Applied-torque samples neither reported by the plant nor recorded as a command:
+        interpolated.
+    truth_lost
+        Ground-truth samples the bag lacks (repaired where the policy allows, else NaN).
+    duplicated
+        Samples recorded twice with the same values (harmless).
+    stale_commands
+        Commands labelled with another trial (``trial=<id>``), not aligned.
+    applied_from_efforts
+        Whether the applied torque came from the plant's reports (False: a bag of the
+        first protocol version, whose torque is the commands').
+    repairs
+        What was interpolated, per signal.
+    """
+
+    samples_lost: int = 0
+    commands_missing: int = 0
+    commands_late: int = 0
+    torque_repaired: int = 0
+    truth_lost: int = 0
+    duplicated: int = 0
+    stale_commands: int = 0
+    applied_from_efforts: bool = True
+    repairs: tuple[Repair, ...] = ()
+
+    def counts(self) -> dict[str, int]:
+        """The counts, for the learner's metrics and results.json."""
+        return {
+            "samples_lost": self.samples_lost,
+            "commands_missing": self.commands_missing,
+            "commands_late": self.commands_late,
+            "torque_repaired": self.torque_repaired,
+            "truth_lost": self.truth_lost,
+            "duplicated_samples": self.duplicated,
+        }
+
+    def summary(self) -> str:
+        """The non-zero counts on one line ('' if the trial lacked nothing)."""
+        return ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in self.counts().items() if v)
+
+
+@dataclass(frozen=True)
 class RecordedTrial:
     """One trial as read from its bag.
 
@@ -107,8 +184,8 @@ class RecordedTrial:
     trial_id
         The trial's id (from the recorded ``/hilc/next_trial``).
     data
-        Measured motor and load angles [rad] and commanded torque [N m], each
-        ``(n_joints, n_samples)``, column k = sample k.
+        Measured motor and load angles [rad] and the torque the plant applied [N m],
+        each ``(n_joints, n_samples)``, column k = sample k (repaired per the gap policy).
     feedforward
         The arrays the trial ran with.
     true_motor, true_load
@@ -120,6 +197,11 @@ class RecordedTrial:
         The ``trial_done`` count, or None if the bag has none.
     custom_data
         The bag's custom metadata.
+    commands
+        The recorded torque commands [N m] ``(n_joints, n_samples)``, column k answering
+        sample k (NaN where none does).
+    quality
+        What the bag lacked and what was repaired.
     """
 
     path: Path
@@ -131,6 +213,8 @@ class RecordedTrial:
     alignment: AlignmentReport
     trial_done: int | None = None
     custom_data: Mapping[str, str] = field(default_factory=dict)
+    commands: FloatArray | None = None
+    quality: TrialQuality = field(default_factory=TrialQuality)
 
 
 class _Signal:
@@ -283,9 +367,10 @@ def read_trial(
     dt: float,
     *,
     expected_trial_id: int | None = None,
+    gaps: GapPolicy | None = None,
     allow_missing: bool = False,
 ) -> RecordedTrial:
-    """Read a trial bag and align its signals by sample index.
+    """Read a trial bag, align its signals by sample index, repair what the policy allows.
 
     Parameters
     ----------
@@ -295,9 +380,13 @@ def read_trial(
         What the trial must have (``CommonParams``).
     expected_trial_id
         If given, a bag of another trial is an error.
+    gaps
+        Which holes are repaired (default :class:`hilc_core.gaps.GapPolicy`;
+        :data:`hilc_core.gaps.STRICT` refuses every hole).
     allow_missing
-        Accept missing samples (left NaN, and listed in the alignment report) instead of
-        raising. Ground-truth samples may always be missing (NaN): nothing learns from them.
+        Repair nothing and refuse nothing for holes: missing samples are left NaN (and
+        listed in the alignment report), a trial cut short is read as it is (for
+        diagnosis; nothing should learn from it).
 
     Returns
     -------
@@ -309,11 +398,13 @@ def read_trial(
     BagError
         If the bag or its metadata is missing or unreadable; a required topic
         (motor, load encoder, torque command, next_trial) has no message; samples are
-        missing (unless ``allow_missing``) or duplicated with different values; a message
-        has the wrong number of values or an off-grid stamp; the arrays have the wrong
-        length; or it holds another trial than ``expected_trial_id``.
+        missing beyond the gap policy (unless ``allow_missing``) or duplicated with
+        different values; the trial was cut short; a message has the wrong number of
+        values or an off-grid stamp; the arrays have the wrong length; or it holds another
+        trial than ``expected_trial_id``.
     """
     path = Path(path)
+    policy = GapPolicy() if gaps is None else gaps
     custom = _custom_data(path, read_metadata(path))
     _check_custom(path, custom, n_samples, dt)
     period_ns = stamps.dt_ns(dt)
@@ -322,10 +413,14 @@ def read_trial(
         names.LOAD_ENCODER: _Signal(path, names.LOAD_ENCODER, n_joints, n_samples),
         names.TORQUE_COMMAND: _Signal(path, names.TORQUE_COMMAND, n_joints, n_samples),
     }
+    # The torque applied over the interval that ends at sample k, from motor sample k.
+    efforts = _Signal(path, names.MOTOR_ENCODER + " effort", n_joints, n_samples)
     # Ground truth rows: the joints' motor angles, then their load angles.
     truth = _Signal(path, names.GROUND_TRUTH, 2 * n_joints, n_samples)
     feedforwards: list[Feedforward] = []
     trial_done: int | None = None
+    # (label, torques): aligned once the bag's trial is known
+    commands_read: list[tuple[str, Any]] = []
 
     for topic, _timestamp, raw in _messages(path, custom):
         try:
@@ -333,13 +428,11 @@ def read_trial(
                 msg = deserialize_message(raw, JointState)
                 k = _sample_of(path, topic, msg.header.stamp, period_ns)
                 signals[topic].put(k, msg.position)
+                if topic == names.MOTOR_ENCODER and len(msg.effort):
+                    efforts.put(k, msg.effort)
             elif topic == names.TORQUE_COMMAND:
                 cmd = deserialize_message(raw, Float64MultiArray)
-                label = answered_sample(cmd)
-                if label is None:
-                    signals[topic].count_unlabeled()
-                else:
-                    signals[topic].put(label, cmd.data)
+                commands_read.append((command_label(cmd), cmd.data))
             elif topic == names.NEXT_TRIAL:
                 msg = deserialize_message(raw, Float64MultiArray)
                 feedforwards.append(unpack_feedforward(msg, n_joints, n_samples))
@@ -356,6 +449,16 @@ def read_trial(
 
     feedforward = _the_feedforward(path, feedforwards)
     trial_id = feedforward.trial_id
+    stale = 0
+    for label, values in commands_read:
+        if labels.parse(label).get(labels.TRIAL, str(trial_id)) != str(trial_id):
+            stale += 1  # computed with another trial's arrays: not this trial's command
+            continue
+        answered = labels.value(label, labels.SAMPLE)
+        if answered is None:
+            signals[names.TORQUE_COMMAND].count_unlabeled()
+        else:
+            signals[names.TORQUE_COMMAND].put(answered, values)
     if KEY_TRIAL_ID in custom and custom[KEY_TRIAL_ID] != str(trial_id):
         raise BagError(
             f"{path}: metadata says trial {custom[KEY_TRIAL_ID]} but the recorded "
@@ -367,42 +470,111 @@ def read_trial(
     for topic, signal in signals.items():
         if signal.messages == 0:
             raise BagError(f"{path}: no {topic} messages (the bag lacks the topic)")
-        if topic == names.TORQUE_COMMAND and not signal.seen.any():
+    if trial_done is not None and trial_done < n_samples and not allow_missing:
+        raise BagError(
+            f"{path}: trial cut short: {names.TRIAL_DONE} says {trial_done} of {n_samples} "
+            "samples (the plant stopped the trial; nothing to learn from)"
+        )
+
+    commands = signals[names.TORQUE_COMMAND]
+    from_efforts = efforts.messages > 0
+    if from_efforts:
+        applied, applied_known = _applied_torque(efforts, commands)
+    else:  # a bag of the first protocol version: the learner took the commands
+        if not commands.seen.any():
             raise BagError(
-                f"{path}: none of the {signal.unlabeled} {topic} messages carries a "
-                "'sample=<k>' label, so torques cannot be aligned with samples (a real-time "
-                "mode bag?)"
+                f"{path}: none of the {commands.unlabeled} {names.TORQUE_COMMAND} messages "
+                "carries a 'sample=<k>' label and the motor samples report no applied "
+                "torque, so the torque of each sample is unknown"
             )
-    truncated = [
-        f"{topic} has {int(s.seen.sum())} of {n_samples} samples ({len(m)} missing, "
-        f"first missing sample index {m[0]})"
-        for topic, s in signals.items()
-        if (m := s.missing())
-    ]
-    if truncated and not allow_missing:
-        raise BagError(f"{path}: truncated bag: " + "; ".join(truncated))
+        applied, applied_known = commands.values.copy(), commands.seen.copy()
+    late = 0
+    if from_efforts:
+        # A recorded command that differs from what the plant applied came too late.
+        report = efforts.seen[1:] & commands.seen[:-1]
+        differs = (efforts.values[:, 1:] != commands.values[:, :-1]).any(axis=0)
+        late = int((report & differs).sum())
 
     has_truth = truth.messages > 0
-    report = AlignmentReport(
+    alignment = AlignmentReport(
         tuple(s.alignment() for s in signals.values()) + ((truth.alignment(),) if has_truth else ())
     )
-    data = TrialData(
-        trial_id,
-        signals[names.MOTOR_ENCODER].values,
-        signals[names.LOAD_ENCODER].values,
-        signals[names.TORQUE_COMMAND].values,
+    motor, load = signals[names.MOTOR_ENCODER], signals[names.LOAD_ENCODER]
+    quality = TrialQuality(
+        samples_lost=int((~motor.seen).sum() + (~load.seen).sum()),
+        commands_missing=int((~commands.seen).sum()),
+        commands_late=late,
+        torque_repaired=int((~applied_known).sum()),
+        truth_lost=int((~truth.seen).sum()) if has_truth else 0,
+        duplicated=alignment.n_duplicated,
+        stale_commands=stale,
+        applied_from_efforts=from_efforts,
     )
+    if allow_missing:
+        motor_q, load_q, torque = (
+            motor.values,
+            load.values,
+            np.where(applied_known, applied, np.nan),
+        )
+        true = truth.values
+    else:
+        repairs: list[Repair] = []
+        try:
+            motor_q = _repair(motor.values, motor.seen, policy, names.MOTOR_ENCODER, repairs)
+            load_q = _repair(load.values, load.seen, policy, names.LOAD_ENCODER, repairs)
+            torque = _repair(applied, applied_known, policy, "applied torque", repairs)
+        except GapError as exc:
+            raise BagError(f"{path}: truncated bag: {exc}") from None
+        true = truth.values
+        if has_truth:
+            with contextlib.suppress(GapError):  # else left NaN: nothing learns from it
+                true = _repair(true, truth.seen, policy, names.GROUND_TRUTH, repairs)
+        quality = dataclasses.replace(quality, repairs=tuple(repairs))
+
+    data = TrialData(trial_id, motor_q, load_q, torque)
     return RecordedTrial(
         path=path,
         trial_id=trial_id,
         data=data,
         feedforward=feedforward,
-        true_motor=truth.values[:n_joints] if has_truth else None,
-        true_load=truth.values[n_joints:] if has_truth else None,
-        alignment=report,
+        true_motor=true[:n_joints] if has_truth else None,
+        true_load=true[n_joints:] if has_truth else None,
+        alignment=alignment,
         trial_done=trial_done,
         custom_data=custom,
+        commands=commands.values,
+        quality=quality,
     )
+
+
+def _applied_torque(efforts: _Signal, commands: _Signal) -> tuple[FloatArray, BoolArray]:
+    """The torque applied over each sample's interval, and where it is known.
+
+    Interval k is reported by motor sample k+1; the last one, and any whose report was
+    lost, by the recorded command answering sample k (the last one held from the one
+    before it when there is none: what the plant does with a missing command).
+    """
+    n = efforts.seen.size
+    applied = np.full_like(efforts.values, np.nan)
+    known = np.zeros(n, dtype=bool)
+    applied[:, :-1] = efforts.values[:, 1:]
+    known[:-1] = efforts.seen[1:]
+    from_command = ~known & commands.seen
+    applied[:, from_command] = commands.values[:, from_command]
+    known |= from_command
+    if not known[-1] and n >= 2 and known[-2]:
+        applied[:, -1] = applied[:, -2]
+        known[-1] = True
+    return applied, known
+
+
+def _repair(
+    values: FloatArray, seen: BoolArray, policy: GapPolicy, name: str, repairs: list[Repair]
+) -> FloatArray:
+    filled, repair = fill_gaps(values, seen, policy, name)
+    if repair.count:
+        repairs.append(repair)
+    return filled
 
 
 def _sample_of(path: Path, topic: str, stamp: Any, period_ns: int) -> int:
@@ -453,6 +625,7 @@ __all__ = [
     "AlignmentReport",
     "RecordedTrial",
     "TopicAlignment",
+    "TrialQuality",
     "read_metadata",
     "read_trial",
 ]

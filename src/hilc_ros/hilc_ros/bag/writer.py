@@ -30,8 +30,14 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt32
 
-from ..protocol import labels, names, stamps
-from ..protocol.messages import encoder_message, pack_feedforward, torque_message
+from ..protocol import names, stamps
+from ..protocol.messages import (
+    command_label_of,
+    encoder_message,
+    pack_feedforward,
+    set_torque,
+    torque_message,
+)
 from ..protocol.qos import bag_profile
 from .errors import BagError
 from .layout import RECORDED_TOPICS, resolve, trial_custom_data
@@ -124,9 +130,18 @@ class TrialBagWriter:
 
 
 # ----------------------------------------------------------------------------- messages
-def encoder_cdr(k: int, positions: Values, names_: Sequence[str], period_ns: int) -> bytes:
-    """A serialized encoder message (``sensor_msgs/JointState``) of sample ``k``."""
-    return bytes(serialize_message(encoder_message(k, positions, names_, period_ns)))
+def encoder_cdr(
+    k: int,
+    positions: Values,
+    names_: Sequence[str],
+    period_ns: int,
+    efforts: Values | None = None,
+) -> bytes:
+    """A serialized encoder message (``sensor_msgs/JointState``) of sample ``k``.
+
+    ``efforts``: the torque applied over the interval that ends at sample k (motor side).
+    """
+    return bytes(serialize_message(encoder_message(k, positions, names_, period_ns, efforts)))
 
 
 def ground_truth_cdr(
@@ -140,12 +155,12 @@ def ground_truth_cdr(
     return bytes(serialize_message(msg))
 
 
-def torque_cdr(k: int | None, torque: Values) -> bytes:
-    """A serialized ``controller/torque_command`` answering sample ``k`` (None: plain)."""
+def torque_cdr(k: int | None, torque: Values, trial_id: int | None = None) -> bytes:
+    """A serialized ``controller/torque_command`` answering sample ``k`` (None: plain),
+    computed with the arrays of ``trial_id`` (None: no trial field)."""
     arr = np.asarray(torque, dtype=float)
     msg = torque_message(arr.size)
-    msg.data = arr.tolist()
-    msg.layout.dim[0].label = labels.PLAIN if k is None else labels.label(labels.SAMPLE, k)
+    set_torque(msg, arr, command_label_of(k, trial_id))
     return bytes(serialize_message(msg))
 
 
@@ -177,6 +192,8 @@ def write_trial(
     topics: Collection[str] | None = None,
     trial_done: int | None = None,
     custom_data: Mapping[str, str] | None = None,
+    commands: FloatArray | None = None,
+    efforts: bool = True,
 ) -> Path:
     """Write a trial's arrays as the recorder would have recorded them.
 
@@ -185,8 +202,8 @@ def write_trial(
     path
         The bag directory to create.
     data
-        Motor, load and torque arrays ``(n_joints, n_samples)``; ``data.trial_id`` is the
-        id written to the custom data.
+        Motor, load and applied torque arrays ``(n_joints, n_samples)``; ``data.trial_id``
+        is the id written to the custom data.
     feedforward
         The arrays in use (written once as ``learner/next_trial`` at t = 0).
     dt
@@ -206,6 +223,13 @@ def write_trial(
     custom_data
         Replaces :func:`hilc_ros.bag.layout.trial_custom_data` (e.g. to fake another
         trial's metadata).
+    commands
+        The torque commands ``(n_joints, n_samples)``, column k answering sample k
+        (default: ``data.torque``, every command applied as in lockstep).
+    efforts
+        Motor samples carry the applied torque (sample k: ``data.torque[:, k - 1]``, zero
+        at sample 0), as joint_sim publishes them; False writes a bag of the first
+        protocol version, whose learner took the commands.
 
     Returns
     -------
@@ -218,19 +242,25 @@ def write_trial(
         If the arrays do not have one row per joint and the same length.
     """
     motor, load, torque = (np.asarray(a, dtype=float) for a in (data.motor, data.load, data.torque))
+    command = torque if commands is None else np.asarray(commands, dtype=float)
     n_joints = len(joint_names)
-    shapes = {a.shape for a in (motor, load, torque)}
+    shapes = {a.shape for a in (motor, load, torque, command)}
     if len(shapes) != 1 or motor.ndim != 2 or motor.shape[0] != n_joints:
         raise BagError(
-            f"{path}: expected motor, load and torque of shape (n_joints={n_joints}, n), got "
-            f"{motor.shape}, {load.shape}, {torque.shape}"
+            f"{path}: expected motor, load, torque and commands of shape "
+            f"(n_joints={n_joints}, n), got {motor.shape}, {load.shape}, {torque.shape}, "
+            f"{command.shape}"
         )
     n = motor.shape[1]
     period_ns = stamps.dt_ns(dt)
     motor_names = names.side_names(joint_names, names.MOTOR_SIDE)
     load_names = names.side_names(joint_names, names.LOAD_SIDE)
+    # Sample k reports the torque applied over the interval that ends at it.
+    applied = np.concatenate((np.zeros((n_joints, 1)), torque[:, :-1]), axis=1)
     build: dict[str, Callable[[int], bytes]] = {
-        names.MOTOR_ENCODER: lambda k: encoder_cdr(k, motor[:, k], motor_names, period_ns),
+        names.MOTOR_ENCODER: lambda k: encoder_cdr(
+            k, motor[:, k], motor_names, period_ns, applied[:, k] if efforts else None
+        ),
         names.LOAD_ENCODER: lambda k: encoder_cdr(k, load[:, k], load_names, period_ns),
     }
     if true_motor is not None and true_load is not None:
@@ -238,7 +268,7 @@ def write_trial(
         build[names.GROUND_TRUTH] = lambda k: ground_truth_cdr(
             k, tm[:, k], tl[:, k], joint_names, period_ns
         )
-    build[names.TORQUE_COMMAND] = lambda k: torque_cdr(k, torque[:, k])
+    build[names.TORQUE_COMMAND] = lambda k: torque_cdr(k, command[:, k], feedforward.trial_id)
     wanted = list(topics) if topics is not None else [*RECORDED_TOPICS, *build]
     wanted = list(dict.fromkeys(wanted))
     if names.GROUND_TRUTH in wanted and names.GROUND_TRUTH not in build:

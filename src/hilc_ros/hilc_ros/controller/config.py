@@ -5,9 +5,10 @@ The node also reads the shared ``/**`` section (:class:`hilc_core.params.CommonP
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from hilc_core.config import param
+from hilc_core.params import RealtimeParams
 
 
 @dataclass(frozen=True)
@@ -26,13 +27,7 @@ class ControllerParams:
     realtime_duration: float = param(
         0.0, "realtime mode: stop the loop after this long (0: run until shutdown) [s]", lo=0.0
     )
-    realtime_trigger: str = param(
-        "sample",
-        "realtime mode: timer: tick every period on the wall clock and read the latest "
-        "sample; sample: tick when a new encoder sample arrives (at the latest two "
-        "periods after the last tick), phase-locked to the plant's clock",
-        choices=("timer", "sample"),
-    )
+    realtime: RealtimeParams = field(default_factory=RealtimeParams)
 
 
 __all__ = ["ControllerParams"]

@@ -16,13 +16,15 @@ lockstep
     Each encoder sample is answered in its subscription callback with the torque for the
     same stamp, labeled ``sample=<k>``; the simulator waits for it before integrating.
 realtime
-    A 1 kHz loop in its own thread (the executor spins in another) computes from the
-    latest sample, publishes a command labeled ``sample=<k>`` with the sample it was
-    computed from (so a recorded real-time trial aligns by sample), and records its tick
-    periods, overruns, samples it never acted on and ticks without a new sample. When
-    it ticks is ``realtime_trigger``: ``timer``, every period on the wall clock, as
-    ros2_control's update loop; ``sample``, when a new sample arrives, or two periods
-    after the last tick without one (phase-locked to the plant's clock).
+    One thread, no executor on the hot path: the loop blocks in ``rcl_wait`` on the
+    encoder subscription (of the executor-less companion node ``controller_rt``; see
+    :class:`hilc_ros.framework.realtime.SampleWaiter`), takes the newest sample, answers
+    it at once with the same law and label, and records the tick. Samples it never saw
+    because a newer one had arrived are counted (``samples_skipped``). When no sample
+    comes for :data:`IDLE_POLL_S`, and every :data:`SERVE_EVERY` samples right after a
+    command, the executor serves arrays, services and timers. ``realtime.*``: SCHED_FIFO
+    priority, CPU affinity, memory locking (the whole process), no garbage collection
+    during a trial (sample 0 to the last sample).
 
 It is a lifecycle node: inactive, it answers no sample; deactivating it commands zero
 torque once (label ``joint``, never taken for an answer), as a deactivated ros2_control
@@ -34,8 +36,9 @@ commands zero torque once when no encoder sample has arrived for ``watchdog_time
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -63,8 +66,9 @@ from ..framework import (
     spin,
 )
 from ..framework import main as run_node
-from ..protocol import MessageError, cdr, labels, names, sample_of_ns, unpack_feedforward
-from ..protocol.messages import set_torque, torque_message
+from ..framework.realtime import RealtimeLoop, SampleWaiter, gc_paused, hot_path_node
+from ..protocol import MessageError, cdr, names, sample_of_ns, unpack_feedforward
+from ..protocol.messages import command_label_of, set_torque, torque_message
 from ..protocol.qos import topic_profile
 from ..protocol.stamps import dt_ns
 from .config import ControllerParams
@@ -73,9 +77,11 @@ from .config import ControllerParams
 LOG_THROTTLE = 1.0
 #: A decoded encoder sample: (stamp [ns], joint names, positions [rad]).
 Decoded = tuple[int, list[str], Sequence[float]]
-#: Trigger ``sample``: periods after the last tick at which the loop ticks without a new
-#: sample (one period of slack for the plant's jitter).
-SAMPLE_WAIT_PERIODS = 2.0
+#: Real-time loop: the longest wait for a sample before the executor is served and the
+#: watchdog checked [s] (a sample wakes the loop at once whatever this is).
+IDLE_POLL_S = 0.01
+#: Real-time loop: the executor is also served every this many answered samples.
+SERVE_EVERY = 250
 #: Tick times kept when the real-time loop runs until shutdown (the last minute at 1 kHz).
 TICK_RING = 60_000
 #: No encoder sample for this long: the input is STALE (between trials, or lost) [s].
@@ -121,7 +127,6 @@ class ControllerCounters(Counters):
     # the real-time loop's
     ticks: int = 0
     overruns: int = 0
-    ticks_without_sample: int = 0
     samples_skipped: int = 0
 
 
@@ -148,7 +153,6 @@ class ControllerNode(HilcNode):
         self._reference = np.zeros((0, self.n_joints))
         self._feedforward = np.zeros((0, self.n_joints))
         self._pending: Feedforward | None = None
-        self._pending_lock = threading.Lock()
         self._active_used = False
         self._last_k: int | None = None
         self._error = np.zeros(self.n_joints)
@@ -164,12 +168,12 @@ class ControllerNode(HilcNode):
         self._invalid_log: dict[str, tuple[float, int]] = {}
 
         # Real-time loop state, sized up front (the tick-time record never grows).
-        self._latest: tuple[int, int, FloatArray] | None = None
-        self._latest_seq = 0
-        self._new_sample = threading.Event()
+        self.loop: RealtimeLoop | None = None
+        self._waiter: SampleWaiter | None = None
+        self._hot: Any = None
+        self._on_encoder: Callable[[Any], None] | None = None
         self.rt_finished = False
         self._stats: dict[str, str] = {}
-        self._tick_at = np.zeros(0)
         self._torque_pub: Any = None
         self._armed_pub: Any = None
         self.serialized = False
@@ -194,22 +198,29 @@ class ControllerNode(HilcNode):
             topic_profile(names.NEXT_TRIAL),
         )
         self.serialized = cdr.usable(self.log.warning)
-        on_sample = self._on_sample_realtime if self.realtime else self._on_sample_lockstep
         decode = cdr.parse_joint_state_named if self.serialized else decode_joint_state
-        self.create_subscription(
-            JointState,
-            names.MOTOR_ENCODER,
-            self._encoder_callback(decode, on_sample),
-            topic_profile(names.MOTOR_ENCODER, c.n_samples),
-            raw=self.serialized,
-        )
+        on_encoder = self._encoder_callback(decode, self._answer)
+        encoder_qos = topic_profile(names.MOTOR_ENCODER, c.n_samples)
         if self.realtime:
+            # The loop waits on the encoder itself: on a node no executor spins.
+            self._hot = hot_path_node(self)
+            sub = self._hot.create_subscription(
+                JointState,
+                self.resolve_topic_name(names.MOTOR_ENCODER),
+                lambda _msg: None,
+                encoder_qos,
+                raw=self.serialized,
+            )
+            self._waiter = SampleWaiter(sub, self.context)
+            self._on_encoder = on_encoder
             duration = self.params.realtime_duration
-            # Trigger "sample" ticks once per sample, and samples can come in bursts.
-            per_period = 1 if self.params.realtime_trigger == "timer" else 2
-            size = math.ceil(per_period * duration / c.dt) + 16
-            self._tick_at = np.zeros(size if duration > 0 else TICK_RING)
+            size = math.ceil(duration / c.dt) + 16 if duration > 0 else TICK_RING
+            self.loop = RealtimeLoop(self.params.realtime, self.period_ns, size, ring=True)
+            self.log.info(f"real-time hardening: {self.loop.harden(self.log.warning)}")
         else:
+            self.create_subscription(
+                JointState, names.MOTOR_ENCODER, on_encoder, encoder_qos, raw=self.serialized
+            )
             # The lockstep watchdog runs in the executor; a quarter of the timeout keeps
             # the detection delay within 1.25 timeouts at negligible cost.
             self.create_timer(max(self.params.watchdog_timeout / 4.0, 1e-3), self._watchdog)
@@ -234,8 +245,7 @@ class ControllerNode(HilcNode):
             self.log.error(f"rejected {names.NEXT_TRIAL}: {exc}; keeping the last valid ({kept})")
             self.diagnostics.publish()
             return
-        with self._pending_lock:
-            self._pending = ff
+        self._pending = ff
         self._armed_pub.publish(UInt32(data=ff.trial_id))
         self.log.info(f"trial {ff.trial_id} arrays received; active from the next sample 0")
         self.diagnostics.publish()
@@ -305,8 +315,7 @@ class ControllerNode(HilcNode):
     # ------------------------------------------------------------------ the law
     def _start_trial(self, k: int) -> None:
         """A trial starts: take pending arrays, reset C (no state carries over)."""
-        with self._pending_lock:
-            pending, self._pending = self._pending, None
+        pending, self._pending = self._pending, None
         if pending is not None:
             self._active_ff = pending
             self._reference = np.ascontiguousarray(pending.motor_reference.T)
@@ -325,8 +334,9 @@ class ControllerNode(HilcNode):
     def compute(self, k: int, position: Sequence[float] | FloatArray) -> FloatArray:
         """The torque command of one sample: ``limit(C(qmd_bar[k] - q_m) + tau_ff[k])``.
 
-        A sample 0, or a sample index below the previous one (a new trial whose sample 0
-        was not seen, real-time mode), starts a trial.
+        A trial starts at sample 0 and at a sample index below the previous one; in
+        real-time mode, where the loop answers the newest sample and may never see sample
+        0, also at the first sample ever and at the first sample after a trial's last.
 
         Parameters
         ----------
@@ -342,7 +352,9 @@ class ControllerNode(HilcNode):
             array may be reused by the next call: copy it to keep it.
         """
         self.counters.samples += 1
-        if k == 0 or (self._last_k is not None and k < self._last_k):
+        last = self._last_k
+        lost_start = self.realtime and (last is None or last >= self.n_samples - 1)
+        if k == 0 or lost_start or (last is not None and k < last):
             self._start_trial(k)
         self._last_k = k
         if self._active_ff is None or k >= self.n_samples:
@@ -356,8 +368,8 @@ class ControllerNode(HilcNode):
             self.counters.torque_limited += 1
         return u
 
-    # ------------------------------------------------------------------ lockstep
-    def _on_sample_lockstep(self, k: int, position: Sequence[float]) -> None:
+    # ------------------------------------------------------------------ answering
+    def _answer(self, k: int, position: Sequence[float]) -> None:
         """Answer sample k with the torque for the same stamp (no logging: hot path)."""
         self._last_sample_time = time.monotonic()
         self._watchdog_armed = True
@@ -365,14 +377,16 @@ class ControllerNode(HilcNode):
         self.counters.answered += 1
 
     def _publish_torque(self, torque: FloatArray, sample: int | None) -> None:
-        """Publish a command; ``sample`` labels the answered encoder sample."""
+        """Publish a command labelled with the answered encoder sample (None: plain) and
+        the trial of the arrays that computed it."""
         if self._torque_pub is None:
             return
+        ff = self._active_ff
+        label = command_label_of(sample, None if ff is None else ff.trial_id)
         if self.serialized:
-            label = labels.PLAIN if sample is None else labels.label(labels.SAMPLE, sample)
             self._torque_pub.publish(cdr.serialize_float64_multiarray(label, torque.tolist()))
         else:
-            set_torque(self._command, torque, sample)
+            set_torque(self._command, torque, label)
             self._torque_pub.publish(self._command)
 
     def _watchdog(self) -> None:
@@ -396,110 +410,94 @@ class ControllerNode(HilcNode):
         )
 
     # ------------------------------------------------------------------ realtime
-    def _on_sample_realtime(self, k: int, position: Sequence[float]) -> None:
-        """Store the latest valid sample; the loop reads it at its next tick."""
-        self._last_sample_time = time.monotonic()
-        self._latest_seq += 1
-        # One tuple assignment: the loop thread sees either the old or the new sample.
-        self._latest = (self._latest_seq, k, np.array(position, dtype=float))
-        self._new_sample.set()
-
     def run(self, executor: Executor) -> None:
-        """Lockstep: spin the executor. Realtime: executor in a thread, the loop here."""
+        """Lockstep: spin the executor. Realtime: the loop, serving the executor when idle."""
         if not self.realtime:
             spin(self, executor, STOP)
             return
-        stop = threading.Event()
-        thread = threading.Thread(target=spin, args=(self, executor, stop), name="executor")
-        thread.start()
+        executor.add_node(self)
         try:
-            self.run_realtime(thread)
+            self.run_realtime(executor)
             if not self.stopping:
                 self.flush_diagnostics()
         finally:
-            stop.set()
-            thread.join()
+            executor.remove_node(self)
 
-    def run_realtime(self, executor_thread: threading.Thread) -> None:
-        """The 1 kHz loop (in the calling thread) until the duration or shutdown.
+    def run_realtime(self, executor: Executor) -> None:
+        """The real-time loop (in the calling thread) until the duration or shutdown.
 
-        Trigger ``timer``: deadlines are absolute (t0 + i dt), so sleep jitter does not
-        accumulate. Trigger ``sample``: a tick follows each new sample at once, and the
-        deadline is :data:`SAMPLE_WAIT_PERIODS` periods after the last tick. Either way a
-        tick later than its deadline by more than one period is an overrun and the
-        schedule restarts from now instead of bursting through the missed ticks.
+        Each wake-up with a sample is a tick: the newest sample is answered at once.
+        Garbage collection is off from a trial's sample 0 to its last sample (or until
+        the watchdog trips). A gap of more than two periods between two ticks within a
+        trial is an overrun.
 
         Parameters
         ----------
-        executor_thread
-            The thread spinning the executor (the loop stops if it dies).
+        executor
+            The executor of this node, served between samples.
         """
-        period = self.common.dt
+        loop, waiter, on_encoder = self.loop, self._waiter, self._on_encoder
+        if loop is None or waiter is None or on_encoder is None:
+            raise RuntimeError("run_realtime: the node is not configured for real-time mode")
         duration = self.params.realtime_duration
         timeout = self.params.watchdog_timeout
-        publish = self._publish_torque
-        tick_at = self._tick_at
-        on_sample = self.params.realtime_trigger == "sample"
-        new_sample = self._new_sample
-        wait = SAMPLE_WAIT_PERIODS * period if on_sample else period
-        held = self._zero.copy()
-        held_sample: int | None = None
-        last_seq = 0
-        tripped = False
-        start = time.perf_counter()
-        stop_at = start + duration if duration > 0 else math.inf
-        deadline = start + wait
+        ticks = loop.ticks
+        counters = self.counters
+        last_k = self.n_samples - 1
+        poll_ns = int(IDLE_POLL_S * 1e9)
+        two_periods = 2 * self.period_ns
+        trial = contextlib.ExitStack()
+        in_trial = False
+        gc.collect()  # the first trial starts with nothing to collect
+        previous = 0
+        start = time.monotonic_ns()
+        stop_at = start + int(duration * 1e9) if duration > 0 else 2**63 - 1
         self.log.info(
-            f"real-time loop: period {period * 1e3:g} ms, trigger {self.params.realtime_trigger}, "
+            f"real-time loop: period {self.common.dt * 1e3:g} ms, "
             f"{'until shutdown' if duration <= 0 else f'for {duration:g} s'}"
         )
-        while not self.stopping and executor_thread.is_alive():
-            now = time.perf_counter()
+        while not self.stopping:
+            now = time.monotonic_ns()
             if now >= stop_at:
                 break
-            if on_sample:
-                woken = deadline > now and new_sample.wait(deadline - now)
-                new_sample.clear()  # before reading the sample: a newer one sets it again
-                stale = self._latest is None or self._latest[0] == last_seq
-                if woken and stale:
-                    continue  # set by a sample that the previous tick already took
-                now = time.perf_counter()
-                if now - deadline > period:
-                    self.counters.overruns += 1
-                deadline = now
-            else:
-                if deadline > now:
-                    time.sleep(deadline - now)
-                    now = time.perf_counter()
-                if now - deadline > period:
-                    self.counters.overruns += 1
-                    deadline = now
-            if tick_at.size:
-                tick_at[self.counters.ticks % tick_at.size] = now
-            self.counters.ticks += 1
-            latest = self._latest
-            if latest is not None and latest[0] != last_seq:
-                seq, k, position = latest
-                self.counters.samples_skipped += max(seq - last_seq - 1, 0) if last_seq else 0
-                last_seq = seq
-                held[:] = self.compute(k, position)
-                held_sample = k
-                self.counters.answered += 1
-                tripped = False
-            else:
-                self.counters.ticks_without_sample += 1
-                silent = time.monotonic() - self._last_sample_time
-                if latest is not None and not tripped and silent > timeout:
-                    tripped = True
-                    self._trip_watchdog(silent)
-                    held[:] = 0.0
-                    held_sample = None
-            # Label the command with the sample it was computed from, so that a recorded
-            # real-time trial can be aligned by sample like a lockstep one.
-            publish(held, held_sample)
-            deadline += wait
+            if waiter.wait(min(poll_ns, stop_at - now)):
+                data = waiter.take_newest()
+                if data is None:
+                    continue
+                now = time.monotonic_ns()
+                answered = counters.answered
+                on_encoder(data)  # decode, check, compute, publish: self._answer
+                if counters.answered == answered:
+                    continue  # invalid, or inactive: counted by the callback
+                counters.samples_skipped = waiter.dropped
+                k = self._last_k
+                if k == 0 and self.params.realtime.gc_off and not in_trial:
+                    # collected at the end of the last trial (or at start): not here
+                    trial.enter_context(gc_paused(collect_before=False))
+                    in_trial = True
+                elif in_trial and previous and now - previous > two_periods:
+                    counters.overruns += 1
+                ticks.record(now, now)
+                counters.ticks += 1
+                previous = now
+                if k is not None and k >= last_k:
+                    trial.close()
+                    in_trial = False
+                if counters.answered % SERVE_EVERY == 0:
+                    loop.serve(executor)
+                continue
+            # No sample within the poll: between trials, or the encoder is lost.
+            silent = time.monotonic() - self._last_sample_time
+            if self._watchdog_armed and silent > timeout:
+                self._watchdog_armed = False
+                self._trip_watchdog(silent)
+                self._publish_torque(self._zero, None)
+                trial.close()
+                in_trial = False
+            loop.serve(executor)
+        trial.close()
         # Leave the plant with zero torque, as a deactivated effort controller would.
-        publish(self._zero, None)
+        self._publish_torque(self._zero, None)
         self.rt_finished = True
         self._stats = self.tick_statistics()
         self.log.info(
@@ -509,16 +507,15 @@ class ControllerNode(HilcNode):
         self.diagnostics.publish()
 
     def tick_times(self) -> FloatArray:
-        """The real-time loop's tick times so far, oldest first (``time.perf_counter``, s).
+        """The real-time loop's tick times so far, oldest first (``time.monotonic``, s).
 
         At most the last ``realtime_duration`` worth of ticks (:data:`TICK_RING` when the
-        loop runs until shutdown). ``perf_counter`` is CLOCK_MONOTONIC on Linux: the times
-        compare with other processes' ``perf_counter`` and ``monotonic`` readings.
+        loop runs until shutdown). CLOCK_MONOTONIC: the times compare with other
+        processes' ``time.monotonic`` and ``perf_counter`` readings on Linux.
         """
-        size = self._tick_at.size
-        if self.counters.ticks <= size:
-            return self._tick_at[: self.counters.ticks].copy()
-        return np.roll(self._tick_at, -(self.counters.ticks % size))
+        if self.loop is None:
+            return np.zeros(0)
+        return self.loop.ticks.times_ns() * 1e-9
 
     def tick_statistics(self) -> dict[str, str]:
         """Counts and p50/p99/max tick period [ms] of the real-time loop so far."""
@@ -532,7 +529,6 @@ class ControllerNode(HilcNode):
         return {
             "ticks": str(c.ticks),
             "overruns": str(c.overruns),
-            "ticks_without_sample": str(c.ticks_without_sample),
             "samples_skipped": str(c.samples_skipped),
             "tick_period_p50_ms": f"{p50:.4f}",
             "tick_period_p99_ms": f"{p99:.4f}",
@@ -573,6 +569,15 @@ class ControllerNode(HilcNode):
         if time.monotonic() - self._last_sample_time > STALE_AFTER_S:
             return Status(STALE, "no encoder sample in the last second; " + summary, values)
         return Status(OK, summary, values)
+
+    def close(self) -> None:
+        """Release the real-time loop's waiter and companion node."""
+        if self._waiter is not None:
+            self._waiter.close()
+            self._waiter = None
+        if self._hot is not None:
+            self._hot.destroy_node()
+            self._hot = None
 
     def flush_diagnostics(self, timeout: float = 2.0) -> None:
         """Publish the diagnostics and wait until they are acknowledged (before exiting)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from typing import Any
 
 from rclpy.context import Context
@@ -26,11 +27,18 @@ def make_executor(hot_path: bool, context: Context | None = None) -> Executor:
     return SingleThreadedExecutor(context=context)
 
 
-def spin(node: Any, executor: Executor, stop: threading.Event | None = None) -> None:
+def spin(
+    node: Any,
+    executor: Executor,
+    stop: threading.Event | None = None,
+    after: Callable[[], object] | None = None,
+) -> None:
     """Spin ``node`` until its context shuts down (or ``stop`` is set).
 
     The EventsExecutor's ``spin()`` does not deliver messages from other processes in
-    this rclpy (7.1, pip wheels) while ``spin_once`` does, hence the loop.
+    this rclpy (7.1, pip wheels), and waits busily (it never sleeps), while ``spin_once``
+    with a timeout does neither, hence the loop. ``after`` runs in this thread after every
+    ``spin_once`` (a node's real-time trial runs there, outside any callback).
     """
     executor.add_node(node)
     try:
@@ -45,6 +53,8 @@ def spin(node: Any, executor: Executor, stop: threading.Event | None = None) -> 
                 if not str(exc).startswith("Unable to convert call argument"):
                     raise
                 node.get_logger().error(f"executor dropped one callback: {exc}")
+            if after is not None:
+                after()
     finally:
         executor.remove_node(node)
 

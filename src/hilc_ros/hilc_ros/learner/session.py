@@ -67,12 +67,6 @@ class LearnStep:
     metrics: TrialMetrics
 
 
-def _alignment_counts(recorded: RecordedTrial) -> tuple[int, int]:
-    """Missing and duplicated samples over all per-sample topics of the bag."""
-    report = recorded.alignment
-    return report.n_missing, report.n_duplicated
-
-
 def learn_step(
     recorded: RecordedTrial, state: LearnerState, learner: Learner, bag: str = ""
 ) -> LearnStep:
@@ -125,15 +119,10 @@ def learn_step(
                 "under another learner state, or arrays from another publisher"
             )
     ff, new_state, diag = update(recorded.data, state, learner)
-    missing, duplicated = _alignment_counts(recorded)
     # Ground truth may lack samples (nothing learns from it): trial_metrics then gives no
     # true figures.
     measured = trial_metrics(
-        diag,
-        learner,
-        recorded.true_load,
-        counts={"missing_samples": missing, "duplicated_samples": duplicated},
-        source=bag,
+        diag, learner, recorded.true_load, counts=recorded.quality.counts(), source=bag
     )
     return LearnStep(ff, new_state, diag, measured)
 
@@ -262,12 +251,8 @@ class LearnerSession:
         """
         key = _bag_key(bag)
         recorded = self.read(key)
-        missing, duplicated = _alignment_counts(recorded)
-        if missing or duplicated:
-            self.log(
-                f"trial {recorded.trial_id}: {missing} missing and {duplicated} duplicated "
-                f"sample(s) in {key}: {recorded.alignment.summary()}"
-            )
+        if recorded.quality.summary():
+            self.log(f"trial {recorded.trial_id} ({key}): {recorded.quality.summary()}")
         step = learn_step(recorded, self.state, self.learner, key)
         processed = [*self.processed, key]
         save_state(

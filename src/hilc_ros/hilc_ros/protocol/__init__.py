@@ -20,6 +20,7 @@ from .errors import MessageError  # noqa: E402
 from .messages import (  # noqa: E402
     answered_sample,
     command_label,
+    command_label_of,
     encoder_message,
     feedforward_trial_id,
     pack_feedforward,
@@ -38,6 +39,7 @@ __all__ = [
     "answered_sample",
     "cdr",
     "command_label",
+    "command_label_of",
     "configure_ros_network",
     "dt_ns",
     "encoder_message",

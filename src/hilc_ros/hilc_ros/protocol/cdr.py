@@ -54,60 +54,72 @@ def _find_once(data: bytes, needle: bytes, what: str) -> int:
 
 
 class JointStateTemplate:
-    """A serialized JointState with fixed names whose stamp, positions and velocities change.
+    """A serialized JointState with fixed names whose stamp and arrays change.
 
     Parameters
     ----------
     names
         Joint names (fixed).
-    velocities
-        Also carry a velocity array of the same length.
+    velocities, efforts
+        Also carry a velocity (an effort) array of the same length.
     """
 
-    def __init__(self, names: Sequence[str], *, velocities: bool = False) -> None:
+    def __init__(
+        self, names: Sequence[str], *, velocities: bool = False, efforts: bool = False
+    ) -> None:
         n = len(names)
         self.n = n
         self.velocities = velocities
+        self.efforts = efforts
         pos = [1.0e-300 * (i + 3) for i in range(n)]
         vel = [1.0e-290 * (i + 5) for i in range(n)] if velocities else []
-        msg = JointState(name=list(names), position=pos, velocity=vel)
+        eff = [1.0e-280 * (i + 7) for i in range(n)] if efforts else []
+        msg = JointState(name=list(names), position=pos, velocity=vel, effort=eff)
         msg.header.stamp.sec = _SEC
         msg.header.stamp.nanosec = _NSEC
         data = serialize_message(msg)
         e = _endian(data)
         self._e = e
         self._stamp_at = _find_once(data, struct.pack(e + "iI", _SEC, _NSEC), "stamp")
-        self._pos_fmt = f"{e}{n}d"
-        self._pos_at = _find_once(data, struct.pack(self._pos_fmt, *pos), "positions")
-        self._vel_at = (
-            _find_once(data, struct.pack(self._pos_fmt, *vel), "velocities") if velocities else 0
-        )
+        fmt = f"{e}{n}d"
+        self._pos_at = _find_once(data, struct.pack(fmt, *pos), "positions")
+        self._vel_at = _find_once(data, struct.pack(fmt, *vel), "velocities") if velocities else 0
+        self._eff_at = _find_once(data, struct.pack(fmt, *eff), "efforts") if efforts else 0
         self._buf = bytearray(data)
         self._stamp = struct.Struct(e + "iI")
-        self._array = struct.Struct(self._pos_fmt)
+        self._array = struct.Struct(fmt)
         self.self_check(list(names))
 
-    def render(self, ns: int, position: Sequence[float], velocity: Sequence[float] = ()) -> bytes:
+    def render(
+        self,
+        ns: int,
+        position: Sequence[float],
+        velocity: Sequence[float] = (),
+        effort: Sequence[float] = (),
+    ) -> bytes:
         """The serialized message stamped ``ns`` [ns] with these arrays."""
         buf = self._buf
         self._stamp.pack_into(buf, self._stamp_at, ns // 1_000_000_000, ns % 1_000_000_000)
         self._array.pack_into(buf, self._pos_at, *position)
         if self.velocities:
             self._array.pack_into(buf, self._vel_at, *velocity)
+        if self.efforts:
+            self._array.pack_into(buf, self._eff_at, *effort)
         return bytes(buf)
 
     def self_check(self, names: list[str]) -> None:
         """Render test values and compare rclpy's deserialization; ValueError on mismatch."""
         pos = [0.125 * (i + 1) - 3.0 for i in range(self.n)]
         vel = [-7.5 * (i + 1) for i in range(self.n)] if self.velocities else []
-        msg = deserialize_message(self.render(12_345_678_901, pos, vel), JointState)
+        eff = [0.375 * (i + 1) for i in range(self.n)] if self.efforts else []
+        msg = deserialize_message(self.render(12_345_678_901, pos, vel, eff), JointState)
         ok = (
             msg.header.stamp.sec == 12
             and msg.header.stamp.nanosec == 345_678_901
             and list(msg.name) == names
             and list(msg.position) == pos
             and list(msg.velocity) == vel
-            and len(msg.effort) == 0
+            and list(msg.effort) == eff
         )
         if not ok:
             raise ValueError("serialized JointState template does not round-trip")

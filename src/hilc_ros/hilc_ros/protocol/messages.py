@@ -102,12 +102,20 @@ def torque_message(n_joints: int) -> Float64MultiArray:
     return msg
 
 
-def set_torque(msg: Float64MultiArray, torque: FloatArray, sample: int | None) -> None:
-    """Fill a torque command in place; ``sample`` labels the answered encoder sample."""
+def command_label_of(sample: int | None, trial_id: int | None = None) -> str:
+    """The label of a torque command: ``sample=<k> trial=<id>`` (the trial whose arrays
+    computed it, when there are any), or :data:`labels.PLAIN` when it answers no sample."""
+    if sample is None:
+        return labels.PLAIN
+    if trial_id is None:
+        return labels.label(labels.SAMPLE, sample)
+    return labels.label(labels.SAMPLE, sample, trial=str(trial_id))
+
+
+def set_torque(msg: Float64MultiArray, torque: FloatArray, label: str) -> None:
+    """Fill a torque command in place, labelled ``label`` (:func:`command_label_of`)."""
     msg.data = torque.tolist()
-    msg.layout.dim[0].label = (
-        labels.PLAIN if sample is None else labels.label(labels.SAMPLE, sample)
-    )
+    msg.layout.dim[0].label = label
 
 
 def command_label(msg: Float64MultiArray) -> str:
@@ -121,19 +129,30 @@ def answered_sample(msg: Float64MultiArray) -> int | None:
 
 
 def encoder_message(
-    k: int, positions: Sequence[float] | FloatArray, names: Sequence[str], period_ns: int
+    k: int,
+    positions: Sequence[float] | FloatArray,
+    names: Sequence[str],
+    period_ns: int,
+    efforts: Sequence[float] | FloatArray | None = None,
 ) -> JointState:
-    """An encoder (``sensor_msgs/JointState``) message of sample ``k``."""
+    """An encoder (``sensor_msgs/JointState``) message of sample ``k``.
+
+    ``efforts`` (motor side): the torque applied over the interval that ends at sample k
+    [N m] (docs/PROTOCOL.md#applied-torque).
+    """
     msg = JointState()
     msg.header.stamp = stamp_of(k, period_ns)
     msg.name = list(names)
     msg.position = [float(x) for x in positions]
+    if efforts is not None:
+        msg.effort = [float(x) for x in efforts]
     return msg
 
 
 __all__ = [
     "answered_sample",
     "command_label",
+    "command_label_of",
     "encoder_message",
     "feedforward_trial_id",
     "pack_feedforward",

@@ -6,10 +6,17 @@ and writes that message once, at t = 0. Then it records the per-sample topics, t
 commands and ``joint_sim/trial_done`` as the CDR bytes that arrive (subscriptions with
 ``raw=True``: exact, and no decoding cost; stamps and labels are read from the bytes).
 
-The bag closes when ``trial_done`` has arrived and every sample of every per-sample topic
-it records is in (the encoders, the commands and, when recorded, the ground truth), or
-``completion_timeout`` after ``trial_done`` (the log and the bag's metadata say what is
-missing); its absolute path is then published on
+The bag closes when ``trial_done`` has arrived and every sample of the plant's
+per-sample topics is in (the encoders and, when recorded, the ground truth) and the
+commands are: all of them, or the answer to the last sample (each topic has one writer
+and RELIABLE delivery is in order, so nothing sent before it is still on its way: a
+sample lost on the way is repaired by the DDS, possibly seconds later). Otherwise it
+closes ``completion_timeout`` after ``trial_done``: complete if the plant's samples are
+all in (a real-time controller may leave samples unanswered; they are listed), else
+incomplete (the log and the bag's metadata say what is missing; the learner's gap policy
+decides whether the bag is usable). Commands labelled with another trial (``trial=<id>``,
+a late repair of the previous trial's) are never recorded in this trial's bag. Its
+absolute path is then published on
 ``recorder/trial_recorded`` (latched, so a late learner still sees the last one).
 ``recorder/stop`` closes a bag early without announcing it. Bag layout, timestamps and
 custom data: :mod:`hilc_ros.bag`.
@@ -88,11 +95,24 @@ class _OpenBag:
         """Samples the trial has: ``trial_done``'s count (a trial aborted early has fewer)."""
         return self.n_samples if self.done is None else min(self.done, self.n_samples)
 
-    def complete(self) -> bool:
+    def plant_complete(self) -> bool:
+        """Every sample of the plant's topics (all but the commands) is in."""
         if self.done is None:
             return False
         n = self.expected
-        return all(self.seen[t].count(1, 0, n) == n for t in self.sample_topics)
+        return all(
+            self.seen[t].count(1, 0, n) == n
+            for t in self.sample_topics
+            if t != names.TORQUE_COMMAND
+        )
+
+    def complete(self) -> bool:
+        """The plant's samples, and every command or the answer to the last sample."""
+        if not self.plant_complete():
+            return False
+        n = self.expected
+        commands = self.seen.get(names.TORQUE_COMMAND)
+        return commands is None or n == 0 or bool(commands[n - 1]) or commands.count(1, 0, n) == n
 
     def missing(self) -> dict[str, dict[str, int]]:
         """Per topic: how many samples are missing and the first missing index."""
@@ -119,6 +139,7 @@ class RecorderNode(HilcNode):
         self._bag: _OpenBag | None = None
         self._next: tuple[Feedforward, bytes] | None = None
         self.dropped = 0
+        self.stale_commands = 0
         self.rejected_next_trial = 0
         self.bags_complete = 0
         self.bags_incomplete = 0
@@ -281,6 +302,10 @@ class RecorderNode(HilcNode):
             label, _values = cdr.parse_float64_multiarray(raw)
         except ValueError:
             label = ""
+        trial = labels.parse(label).get(labels.TRIAL)
+        if trial is not None and trial != str(b.trial_id):
+            self.stale_commands += 1  # another trial's, repaired late by the DDS
+            return
         k = labels.value(label, labels.SAMPLE)
         # A command that answers no sample (the watchdog's) gets the time of the latest
         # motor sample, when it was commanded.
@@ -328,7 +353,7 @@ class RecorderNode(HilcNode):
         """Close a bag whose samples did not all come within the timeout after trial_done."""
         b = self._bag
         if b is not None and b.deadline is not None and time.monotonic() >= b.deadline:
-            self._close("timeout")
+            self._close("complete" if b.plant_complete() else "timeout")
 
     # ------------------------------------------------------------------ closing
     def _close(self, reason: str, announce: bool = True) -> Path:
@@ -340,7 +365,17 @@ class RecorderNode(HilcNode):
         b.writer.close({bag.KEY_CLOSED_BY: reason, bag.KEY_MISSING: json.dumps(missing)})
         path = b.writer.path
         counts = ", ".join(f"{t} {n}" for t, n in b.writer.counts.items())
-        if missing:
+        lost = {t: m for t, m in missing.items() if t != names.TORQUE_COMMAND}
+        if missing and not lost:
+            m = missing[names.TORQUE_COMMAND]
+            self.bags_complete += 1
+            self._last_incomplete = None
+            self.log.info(
+                f"trial {b.trial_id}: bag {path} complete ({counts}); {m['missing']} "
+                f"sample(s) never answered by a command (first {m['first']}: a real-time "
+                "controller missed them)"
+            )
+        elif missing:
             what = "; ".join(
                 f"{t}: {m['missing']} missing, first at sample {m['first']}"
                 for t, m in missing.items()
@@ -373,6 +408,7 @@ class RecorderNode(HilcNode):
             "bags_complete": self.bags_complete,
             "bags_incomplete": self.bags_incomplete,
             "dropped_outside_a_bag": self.dropped,
+            "stale_commands": self.stale_commands,
             "rejected_next_trial": self.rejected_next_trial,
             "output_dir": str(self.output_dir),
         }

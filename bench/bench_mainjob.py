@@ -1,4 +1,4 @@
-"""Benchmark: the whole main job's wall time, and the peak memory of each of its processes.
+"""Benchmark: the whole main job's wall time and memory, in lockstep and in real time.
 
 ``experiment`` (:mod:`hilc_ros.experiment`, what ``make report`` runs: two cases times
 three settings, each an initial trial plus the configured iterations through the node
@@ -14,7 +14,11 @@ exits, holds its peak up to then). Reported per program: the largest peak among 
 processes (one per setting for a node). The child's ``wait4`` resource usage gives a
 cross-check: the largest peak RSS of any process of the tree that was waited for.
 
-One run (the experiment takes minutes): these figures are single measurements, not
+Then the same experiment in real time (``--mode realtime --rt-priority 50``): it must
+complete with every bag accepted, and each setting's final RMS load error is compared with
+the lockstep run's (:func:`compare_modes`; the goal for the accurate model: within 1.5x).
+
+One run each (the experiment takes minutes): these figures are single measurements, not
 medians.
 
 Run alone: ``.venv/bin/python bench/bench_mainjob.py [--quick] [--out FILE]``.
@@ -23,6 +27,7 @@ Run alone: ``.venv/bin/python bench/bench_mainjob.py [--quick] [--out FILE]``.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -37,6 +42,8 @@ from bench_simulator import CONFIG, config_data
 
 #: Learning iterations of a quick run (the configuration's, 10, otherwise).
 QUICK_ITERATIONS = 1
+#: SCHED_FIFO priority of joint_sim and the controller in the real-time main job.
+REALTIME_PRIORITY = 50
 #: Longest wall time of the experiment [s] (a full run takes some minutes).
 EXPERIMENT_TIMEOUT_S = 3600.0
 #: Grace period after SIGINT before SIGKILL, for the experiment to stop its nodes [s].
@@ -131,14 +138,16 @@ def _wait4(pid: int, timeout_s: float, memory: TreeMemory) -> tuple[int, Any]:
         time.sleep(POLL_S)
 
 
-def _experiment(config: Path, out: Path, iterations: int | None, log: Path) -> dict[str, Any]:
+def _experiment(
+    config: Path, out: Path, iterations: int | None, log: Path, extra: Sequence[str] = ()
+) -> dict[str, Any]:
     """Run ``experiment`` as a child process: wall time, success, memory of its tree.
 
     A failed run (non-zero exit) is reported with the last line of its output, and
     ``wall_s`` is then the time until it failed.
     """
     argv = [str(Path(sys.executable).parent / "experiment"), "--config", str(config)]
-    argv += ["--out", str(out)]
+    argv += ["--out", str(out), *extra]
     if iterations is not None:
         argv += ["--iterations", str(iterations)]
     env = ros_env(log.parent)
@@ -200,17 +209,52 @@ def run(
     """
     configured = int(config_data()["experiment"]["ros__parameters"]["iterations"])
     iterations = QUICK_ITERATIONS if quick else configured
+    shorten = QUICK_ITERATIONS if quick else None
     with work_dir(workdir, "mainjob") as work:
         say(f"    the experiment ({'shortened: ' if quick else ''}{iterations} iterations)")
-        experiment = _experiment(
-            CONFIG, work / "report", QUICK_ITERATIONS if quick else None, work / "experiment.log"
+        experiment = _experiment(CONFIG, work / "report", shorten, work / "experiment.log")
+        say(f"    the experiment in real time (SCHED_FIFO {REALTIME_PRIORITY} where permitted)")
+        realtime = _experiment(
+            CONFIG,
+            work / "report_rt",
+            shorten,
+            work / "experiment_rt.log",
+            ["--mode", "realtime", "--rt-priority", str(REALTIME_PRIORITY)],
         )
+        if experiment["ok"] and realtime["ok"]:
+            realtime["against_lockstep"] = compare_modes(
+                work / "report" / "results.json", work / "report_rt" / "results.json"
+            )
     return {
         "shortened": quick,
         "iterations": iterations,
         "configured_iterations": configured,
         "experiment": experiment,
+        "realtime": realtime,
     }
+
+
+def compare_modes(lockstep: Path, realtime: Path) -> dict[str, Any]:
+    """Per case and setting: the final RMS load error in real time against lockstep, and
+    the real-time trials' counts (late, missing commands, lost samples)."""
+    a, b = (json.loads(p.read_text()) for p in (lockstep, realtime))
+    out: dict[str, Any] = {}
+    for case, case_data in b["cases"].items():
+        for key, run in case_data["settings"].items():
+            rt = max(run["iterations"][-1]["load_rms"])
+            ls = max(a["cases"][case]["settings"][key]["iterations"][-1]["load_rms"])
+            counts = [m.get("counts", {}) for m in run["iterations"]]
+            out[f"{case}/{key}"] = {
+                "trials": len(run["iterations"]),
+                "final_rms_realtime": rt,
+                "final_rms_lockstep": ls,
+                "ratio": rt / ls,
+                **{
+                    name: sum(int(c.get(name, 0)) for c in counts)
+                    for name in ("commands_late", "commands_missing", "samples_lost")
+                },
+            }
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -221,11 +265,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--keep-dir", type=Path, default=None, help="keep runs under this")
     args = parser.parse_args(argv)
     results = run_alone(run, args.quick, args.out, args.keep_dir)
-    e = results["experiment"]
-    state = "" if e["ok"] else f" FAILED ({e['error']})"
-    print(f"experiment: {e['wall_s']:.1f} s{state}")
-    for name, kib in e["peak_rss_kib"].items():
-        print(f"  {name:12s} peak RSS {kib / 1024:.0f} MiB ({e['processes'][name]} process(es))")
+    for mode in ("experiment", "realtime"):
+        e = results[mode]
+        state = "" if e["ok"] else f" FAILED ({e['error']})"
+        print(f"{mode}: {e['wall_s']:.1f} s{state}")
+        for name, kib in e["peak_rss_kib"].items():
+            count = e["processes"][name]
+            print(f"  {name:12s} peak RSS {kib / 1024:.0f} MiB ({count} process(es))")
+    for key, c in results["realtime"].get("against_lockstep", {}).items():
+        print(
+            f"{key:36s} final RMS {c['final_rms_realtime']:.3e} (lockstep "
+            f"{c['final_rms_lockstep']:.3e}, x{c['ratio']:.2f}); late {c['commands_late']}, "
+            f"missing {c['commands_missing']}, lost {c['samples_lost']}"
+        )
     return 0
 
 

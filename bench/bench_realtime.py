@@ -1,32 +1,31 @@
-"""Benchmark: the controller's 1 kHz real-time loop against a bare rclpy 1 kHz timer.
+"""Benchmark: the hardened 1 kHz loop, each hardening measure alone and all together.
 
-The ``controller`` node runs in realtime mode (``mode: realtime``, ``realtime_duration``
-= the benchmark's duration, 60 s, or 10 s with ``--quick``), once with each
-``realtime_trigger`` (``timer``: its own wall-clock ticks; ``sample``: a tick per arriving
-sample, phase-locked to the simulator's clock), beside the ``joint_sim`` node
-in realtime mode, which runs one trial of the paper's trajectory lengthened to cover the
-loop's duration but its first and last :data:`MARGIN_S` seconds (its 1 kHz wall-clock loop
-publishes the encoder samples, the controller's loop answers them). Reported:
+joint_sim and the controller both run in realtime mode (the one loop of
+``hilc_ros.framework.realtime``): the simulator runs one trial of the paper's trajectory
+lengthened to the benchmark's duration (60 s, 10 s with ``--quick``), the controller
+answers its samples. Each *variant* sets the ``realtime.*`` parameters of both nodes:
 
-* the controller's tick periods (time between consecutive ticks of its loop, both within
-  the simulator's trial: before and after it, trigger ``sample`` ticks every two periods
-  for want of samples): p50, p99, p99.9, max, and the number of periods longer than 2 ms
-  (a tick at least one full period late);
-* lost samples: encoder samples the controller never acted on (``samples_skipped``: a
-  newer one arrived before its next tick), its ticks without a new sample, and the
-  simulator's counters (commands missing at a sample, late, loop overruns).
+* ``none``: ordinary scheduling, memory not locked, garbage collection on;
+* ``fifo``: SCHED_FIFO :data:`PRIORITY` for both processes (their DDS threads included);
+* ``gc_off``: no garbage collection during the trial;
+* ``lock_memory``: ``mlockall``;
+* ``all``: the three together (the configuration docs/REALTIME.md recommends).
 
-The node reports p50, p99 and max on ``/diagnostics``, not the whole distribution; so the
-controller runs in a child process that is the console script's ``main`` (the same
-:func:`hilc_ros.framework.main` with the same node) and, after
-the node exits, saves the tick times the node recorded (``tick_times()``, on the
-CLOCK_MONOTONIC of every process) for this benchmark. Its ``/diagnostics`` figures (over
-the whole loop) are kept beside ours as a cross-check.
+Reported per variant (medians over the repeats, each repeat kept):
 
-The baseline is a bare rclpy node with ``create_timer(0.001)`` spun by rclpy's default
-SingleThreadedExecutor, alone, for the same duration, right after (same run); its period
-is the time between consecutive callbacks. A full run repeats the three (timer trigger,
-sample trigger, bare timer) :data:`REPEATS` times and reports medians.
+* at the plant: samples whose command was late or missing, as % of the trial's samples
+  (the goal: at most 0.1 %), and its loop overruns;
+* the controller's tick period within the trial (time between two answered samples):
+  p50, p99, p99.9 (the goal: at most 1.5 ms), max, periods over 2 ms; samples it skipped;
+* CPU: the controller's per tick and the plant's per sample (each process's whole CPU
+  time, its DDS threads included, from /proc over the trial, divided by the ticks), and
+  the two processes' together as % of one core.
+
+Baselines in the same run, interleaved with the variants: a bare rclpy node with
+``create_timer(0.001)`` spun by the SingleThreadedExecutor (its callback periods), and the
+**machine floor**: a bare SCHED_FIFO ``clock_nanosleep`` 1 kHz loop with no ROS at all
+(the share of its ticks more than 0.5 ms late). On a shared VM the floor, not the
+design, decides whether the goals can be met (docs/REALTIME.md).
 
 Run alone: ``.venv/bin/python bench/bench_realtime.py [--quick] [--out FILE]``.
 """
@@ -35,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -48,25 +48,37 @@ from hilc_experiment.orchestrate import NodeProcess, stop_processes
 from hilc_ros.protocol.network import configure_ros_network
 from numpy.typing import NDArray
 
-#: Loop duration of a full and of a quick run [s].
+#: Trial duration of a full and of a quick run [s].
 DURATION_S = 60.0
 QUICK_DURATION_S = 10.0
-#: The simulator's trial starts after the loop started and ends this long before it
-#: ends, at most [s] (the controller's start-up is not part of the loop).
-MARGIN_S = 2.5
+#: The controller's loop runs this much longer than the trial on either side [s].
+MARGIN_S = 5.0
 #: A tick period above this is counted as late [s].
 LATE_PERIOD_S = 0.002
+#: A machine-floor tick later than this is counted late [s] (the round trip's slack).
+FLOOR_LATE_S = 0.0005
 #: Longest wait for a process to come up or to finish beyond its duration [s].
 SLACK_S = 60.0
 PERIOD_S = 0.001
-#: Repeats of a full run (each: both triggers and the bare timer, 60 s each).
-REPEATS = 3
-#: The controller's ``realtime_trigger`` values measured, in this order.
-TRIGGERS = ("timer", "sample")
+#: SCHED_FIFO priority of the fifo and all variants, and of the machine floor.
+PRIORITY = 50
+#: Variants: name -> the realtime.* parameters of both nodes.
+VARIANTS: dict[str, dict[str, Any]] = {
+    "none": {"priority": 0, "lock_memory": False, "gc_off": False},
+    "fifo": {"priority": PRIORITY, "lock_memory": False, "gc_off": False},
+    "gc_off": {"priority": 0, "lock_memory": False, "gc_off": True},
+    "lock_memory": {"priority": 0, "lock_memory": True, "gc_off": False},
+    "all": {"priority": PRIORITY, "lock_memory": True, "gc_off": True},
+}
+#: Variants of the goals (repeated); the single measures run once per full run.
+GOAL_VARIANTS = ("none", "all")
+REPEATS = 2
 
 
 def tick_statistics(periods: NDArray[np.float64]) -> dict[str, Any]:
     """p50, p99, p99.9 and max tick period [ms], mean rate, and periods over 2 ms."""
+    if periods.size == 0:
+        return {"periods": 0}
     p50, p99, p999 = np.percentile(periods, [50.0, 99.0, 99.9]) * 1e3
     return {
         "periods": int(periods.size),
@@ -77,6 +89,12 @@ def tick_statistics(periods: NDArray[np.float64]) -> dict[str, Any]:
         "mean_rate_hz": float(1.0 / periods.mean()),
         "periods_over_2ms": int(np.count_nonzero(periods > LATE_PERIOD_S)),
     }
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process, all its threads [s] (/proc/<pid>/stat)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 # ---------------------------------------------------------------------------- child roles
@@ -110,15 +128,15 @@ def timer_role(duration: float, periods_out: Path) -> int:
     def tick() -> None:
         i = count[0]
         if i < stamps.size:
-            stamps[i] = time.perf_counter()
+            stamps[i] = time.monotonic()
             count[0] = i + 1
 
     bare.create_timer(PERIOD_S, tick)
     executor = SingleThreadedExecutor()
     executor.add_node(bare)
     try:
-        end = time.perf_counter() + duration
-        while time.perf_counter() < end:
+        end = time.monotonic() + duration
+        while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         return 130
@@ -130,102 +148,111 @@ def timer_role(duration: float, periods_out: Path) -> int:
     return 0
 
 
+def floor_role(duration: float, out: Path) -> int:
+    """The machine floor: a SCHED_FIFO clock_nanosleep 1 kHz loop, no ROS; its tick
+    times and lateness [ns] to ``out`` (``.npz``)."""
+    from hilc_ros.framework.realtime import AbsoluteSleeper, TickRecorder, configure_realtime
+
+    report = configure_realtime(PRIORITY, None, True, scope="process", warn=print)
+    n = round(duration / PERIOD_S)
+    period = round(PERIOD_S * 1e9)
+    ticks = TickRecorder(n, period)
+    sleeper = AbsoluteSleeper()
+    t0 = time.monotonic_ns() + period
+    for k in range(n):
+        deadline = t0 + k * period
+        sleeper.sleep_until(deadline)
+        ticks.record(time.monotonic_ns(), deadline)
+    np.savez(out, t=ticks.times_ns(), late=ticks.lateness_ns(), fifo=report.priority is not None)
+    return 0
+
+
 # ---------------------------------------------------------------------------- the run
-def _controller_values(driver: Driver) -> dict[str, str]:
-    return driver.status.get("controller", {})
-
-
 def run(
     quick: bool = False, say: Callable[[str], None] = print, workdir: Path | None = None
 ) -> dict[str, Any]:
-    """The real-time loop with the simulator for each trigger, then the bare timer; repeated.
+    """Every variant beside the simulator, the bare timer and the machine floor.
 
-    Each repeat runs trigger ``timer``, trigger ``sample`` and the bare timer in turn (a
-    change of the machine's load affects all three alike); every figure is the median
-    over the repeats, each repeat's figures are kept under ``runs``.
+    A full run repeats :data:`GOAL_VARIANTS`, the bare timer and the floor
+    :data:`REPEATS` times, interleaved (a change of the machine's load affects them
+    alike), and runs each single measure once; a quick run runs the goal variants, the
+    timer and the floor once, for 10 s.
 
     Parameters
     ----------
     quick
-        One repeat of 10 s instead of :data:`REPEATS` of 60 s.
+        10 s, one repeat, the goal variants only.
     say
         Progress messages.
     workdir
-        Where parameter files, logs and period arrays go (kept); temporary if None.
+        Where parameter files, logs and tick arrays go (kept); temporary if None.
 
     Returns
     -------
     dict
-        ``duration_s``, ``repeats``, ``trial_s``, ``trial_samples``; ``triggers``: for
-        ``timer`` and ``sample`` (the controller's ``realtime_trigger``), ``controller``
-        (its tick statistics, see :func:`tick_statistics`, with ``samples_skipped``,
-        ``ticks_without_sample``, ``answered``), ``joint_sim`` (its counters),
-        ``lost_samples`` (samples the controller never acted on), ``missing_commands``
-        (samples the simulator integrated without a new command), ``late_commands``
-        (integrated commands computed from an older sample), ``trial_within_loop`` (every
-        repeat's trial ran inside the loop), and ``runs`` (each repeat's record, with the
-        node's own ``/diagnostics`` figures and a timeline); ``bare_timer``: tick
-        statistics and ``runs``.
+        ``duration_s``, ``repeats``, ``trial_samples``, ``fifo_permitted``; ``variants``:
+        per variant its ``realtime`` parameters, medians of ``bad_percent`` (late + missing
+        commands at the plant, % of samples), ``late_commands``, ``missing_commands``,
+        ``plant_overruns``, ``samples_unanswered``, the controller's tick statistics
+        (:func:`tick_statistics`), ``controller_cpu_us_per_tick``,
+        ``plant_cpu_us_per_sample``, ``graph_cpu_percent`` (% of one core), and ``runs``
+        (each repeat); ``bare_timer``, ``machine_floor``: their statistics and ``runs``.
     """
     duration = QUICK_DURATION_S if quick else DURATION_S
     repeats = 1 if quick else REPEATS
-    runs: dict[str, list[dict[str, Any]]] = {t: [] for t in TRIGGERS}
-    bare_runs: list[dict[str, Any]] = []
+    plan: list[tuple[str, int]] = []
+    for i in range(repeats):
+        plan += [(v, i) for v in GOAL_VARIANTS] + [("bare_timer", i), ("machine_floor", i)]
+    if not quick:
+        plan += [(v, 0) for v in VARIANTS if v not in GOAL_VARIANTS]
+    runs: dict[str, list[dict[str, Any]]] = {}
     with work_dir(workdir, "realtime") as work:
-        for i in range(repeats):
-            for trigger in TRIGGERS:
-                say(f"    repeat {i + 1}/{repeats}, controller trigger {trigger}:")
-                runs[trigger].append(_loop_run(trigger, duration, work / f"{trigger}_{i}", say))
-            say(f"    repeat {i + 1}/{repeats}, bare rclpy timer for {duration:g} s")
-            bare_runs.append(_bare_timer_run(duration, work / f"timer_{i}"))
-    first = runs[TRIGGERS[0]][0]
+        for step, (what, i) in enumerate(plan, start=1):
+            say(f"    {step}/{len(plan)}: {what} (repeat {i + 1}), {duration:g} s")
+            where = work / f"{what}_{i}"
+            if what == "bare_timer":
+                record = _bare_timer_run(duration, where)
+            elif what == "machine_floor":
+                record = _floor_run(duration, where)
+            else:
+                record = _variant_run(what, duration, where, say)
+            runs.setdefault(what, []).append(record)
+    variants = {v: _median_record(r) for v, r in runs.items() if v in VARIANTS}
+    for v in variants:
+        variants[v]["realtime"] = VARIANTS[v]
+    first = runs[GOAL_VARIANTS[0]][0]
     return {
         "duration_s": duration,
         "repeats": repeats,
-        "trial_s": first["trial_s"],
         "trial_samples": first["trial_samples"],
-        "triggers": {t: _median_record(r) for t, r in runs.items()},
+        "fifo_permitted": all(r["fifo_applied"] for r in runs.get("all", [])),
+        "variants": variants,
         "bare_timer": {
             "executor": "SingleThreadedExecutor",
-            **_median_of(bare_runs),
-            "runs": bare_runs,
+            **_median_of(runs["bare_timer"]),
+            "runs": runs["bare_timer"],
         },
+        "machine_floor": {**_median_of(runs["machine_floor"]), "runs": runs["machine_floor"]},
     }
 
 
 def _median(values: Sequence[float]) -> float | int:
-    """The median; an int for counts (an odd number of them, or an integral median)."""
+    """The median; an int for counts (an integral median of integers)."""
     m = float(np.median(values))
     return int(m) if all(isinstance(v, int) for v in values) and m.is_integer() else m
 
 
 def _median_of(records: Sequence[Mapping[str, Any]]) -> dict[str, float | int]:
     """The median of each numeric field over records with the same fields."""
-    keys = [k for k, v in records[0].items() if isinstance(v, int | float)]
-    return {k: _median([r[k] for r in records]) for k in keys}
+    keys = [
+        k for k, v in records[0].items() if isinstance(v, int | float) and not isinstance(v, bool)
+    ]
+    return {k: _median([r[k] for r in records if k in r]) for k in keys}
 
 
 def _median_record(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """A trigger's figures: medians over its repeats, and the repeats."""
-    late = [int(r["joint_sim"]["late_commands"]) for r in runs]
-    return {
-        "controller": _median_of([r["controller"] for r in runs]),
-        "joint_sim": _median_of([_numbers(r["joint_sim"]) for r in runs]),
-        "lost_samples": _median([r["lost_samples"] for r in runs]),
-        "missing_commands": _median([r["missing_commands"] for r in runs]),
-        "late_commands": _median(late),
-        "trial_within_loop": all(r["trial_within_loop"] for r in runs),
-        "runs": runs,
-    }
-
-
-def _numbers(values: Mapping[str, Any]) -> dict[str, float | int]:
-    """/diagnostics strings as numbers (counts as int), unreported ones left out."""
-    out: dict[str, float | int] = {}
-    for k, v in values.items():
-        if v is not None:
-            out[k] = int(v) if isinstance(v, str) and v.lstrip("-").isdigit() else float(v)
-    return out
+    """A variant's figures: medians over its repeats, and the repeats."""
+    return {**_median_of(runs), "runs": runs}
 
 
 def _bare_timer_run(duration: float, work: Path) -> dict[str, Any]:
@@ -249,16 +276,45 @@ def _bare_timer_run(duration: float, work: Path) -> dict[str, Any]:
     return tick_statistics(np.load(periods))
 
 
-def _loop_run(
-    trigger: str, duration: float, work: Path, say: Callable[[str], None]
+def _floor_run(duration: float, work: Path) -> dict[str, Any]:
+    """The machine floor for ``duration``: late ticks, tick period statistics."""
+    logs = work / "logs"
+    out = work / "floor.npz"
+    floor = script(
+        "floor",
+        Path(__file__),
+        ["--role", "floor", "--duration", str(duration), "--floor-out", str(out)],
+        logs,
+        ros_env(logs),
+    )
+    try:
+        floor.start()
+        code = floor.wait(duration + SLACK_S)
+    finally:
+        stop_processes([floor])
+    if code != 0:
+        raise RuntimeError(floor.describe_exit(-1 if code is None else code))
+    with np.load(out) as data:
+        t, late, fifo = data["t"], data["late"], bool(data["fifo"])
+    return {
+        **tick_statistics(np.diff(t) * 1e-9),
+        "late_percent": float(100.0 * np.mean(late > FLOOR_LATE_S * 1e9)),
+        "late_max_ms": float(late.max() * 1e-6),
+        "fifo_applied": fifo,
+    }
+
+
+def _variant_run(
+    variant: str, duration: float, work: Path, say: Callable[[str], None]
 ) -> dict[str, Any]:
-    """One real-time trial beside the controller's loop with this trigger."""
-    trial_s = duration - 2 * MARGIN_S
+    """One real-time trial of ``duration`` with the hardening of ``variant``."""
+    hardening = VARIANTS[variant]
     data = config_data()
-    data["/**"]["ros__parameters"]["trajectory"]["duration"] = trial_s
-    set_params(data, "joint_sim", mode="realtime")
+    data["/**"]["ros__parameters"]["trajectory"]["duration"] = duration
+    set_params(data, "joint_sim", mode="realtime", realtime=dict(hardening))
+    loop_s = duration + 2 * MARGIN_S + SLACK_S
     set_params(
-        data, "controller", mode="realtime", realtime_duration=duration, realtime_trigger=trigger
+        data, "controller", mode="realtime", realtime_duration=loop_s, realtime=dict(hardening)
     )
     sc = scenario(data)
     n = sc.common.n_samples
@@ -279,27 +335,23 @@ def _loop_run(
     )
     children: list[NodeProcess] = [sim, ctl]
     driver: Driver | None = None
-    timeline: dict[str, float] = {}
     try:
         sim.start()
         driver = Driver(f"bench_realtime_{os.getpid()}", [sim])
         driver.wait_for_services()
         driver.publish_arrays(sc.feedforward)
         ctl.start()
-        t0 = time.perf_counter()
         driver.processes.append(ctl)
         driver.wait_controller_holds(sc.feedforward.trial_id)
-        timeline["controller_ready_s"] = time.perf_counter() - t0
         driver.call("reset")
-        timeline["trial_start_s"] = time.perf_counter() - t0
+        assert sim.pid is not None
+        assert ctl.pid is not None
+        cpu0 = {"plant": cpu_seconds(sim.pid), "controller": cpu_seconds(ctl.pid)}
         driver.call("start")
-        started_at = time.perf_counter()
-        say(f"    real-time trial of {trial_s:g} s running beside the {duration:g} s loop")
-        driver.spin_until(lambda: bool(driver.done), "waiting for the trial", trial_s + SLACK_S)
+        started_at = time.monotonic()
+        driver.spin_until(lambda: bool(driver.done), "waiting for the trial", duration + SLACK_S)
+        cpu1 = {"plant": cpu_seconds(sim.pid), "controller": cpu_seconds(ctl.pid)}
         done_at = driver.done[-1][0]
-        timeline["trial_done_s"] = done_at - t0
-        # The trial must have ended while the loop ran, or the counters mean little.
-        covered = _controller_values(driver).get("finished") != "true"
         driver.spin_until(
             lambda: driver.status.get("joint_sim", {}).get("samples") == str(n),
             "waiting for joint_sim's diagnostics",
@@ -307,17 +359,8 @@ def _loop_run(
         )
         sim_values = dict(driver.status["joint_sim"])
         driver.processes.remove(ctl)
-        driver.spin_until(
-            lambda: ctl.poll() is not None,
-            "waiting for the controller's loop",
-            duration + SLACK_S,
-        )
-        driver.spin_until(
-            lambda: _controller_values(driver).get("finished") == "true",
-            "waiting for the controller's final diagnostics",
-            SLACK_S,
-        )
-        ctl_values = dict(_controller_values(driver))
+        ctl.send(signal.SIGINT)  # the loop ends, the node saves its tick times
+        driver.spin_until(lambda: ctl.poll() is not None, "waiting for the controller", SLACK_S)
     finally:
         if driver is not None:
             driver.close()
@@ -325,29 +368,25 @@ def _loop_run(
     if stopped["controller"][0] != 0:
         raise RuntimeError(ctl.describe_exit(stopped["controller"][0]))
     ticks = np.load(ctl_ticks)
-    # perf_counter is CLOCK_MONOTONIC in every process: the driver's times bound the trial.
     during = ticks[(ticks >= started_at) & (ticks <= done_at)]
-    controller = tick_statistics(np.diff(during))
-    node_keys = ("tick_period_p50_ms", "tick_period_p99_ms", "tick_period_max_ms", "overruns")
+    wall = done_at - started_at
+    late, missing = int(sim_values["late_commands"]), int(sim_values["missing_commands"])
+    log = (logs / "joint_sim.log").read_text(errors="replace")
+    say(f"      {100.0 * (late + missing) / n:.2f} % late or missing, {during.size} ticks")
     return {
-        "trial_s": trial_s,
         "trial_samples": n,
-        "trial_within_loop": covered,
-        "timeline_s": timeline,
-        "controller": {
-            **controller,
-            "node_reported": {k: ctl_values.get(k) for k in node_keys},
-            "samples_skipped": int(ctl_values.get("samples_skipped", -1)),
-            "ticks_without_sample": int(ctl_values.get("ticks_without_sample", -1)),
-            "answered": int(ctl_values.get("answered", -1)),
-        },
-        "joint_sim": {
-            k: sim_values.get(k)
-            for k in ("samples", "commands", "late_commands", "missing_commands", "overruns")
-        }
-        | {"max_lateness_ms": 1e3 * float(sim_values.get("max_lateness_s", "nan"))},
-        "lost_samples": int(ctl_values.get("samples_skipped", -1)),
-        "missing_commands": int(sim_values.get("missing_commands", -1)),
+        "fifo_applied": f"SCHED_FIFO {PRIORITY}" in log,
+        "bad_percent": 100.0 * (late + missing) / n,
+        "late_commands": late,
+        "missing_commands": missing,
+        "plant_overruns": int(sim_values["overruns"]),
+        "samples_unanswered": n - during.size,
+        **tick_statistics(np.diff(during)),
+        "controller_cpu_us_per_tick": 1e6
+        * (cpu1["controller"] - cpu0["controller"])
+        / max(during.size, 1),
+        "plant_cpu_us_per_sample": 1e6 * (cpu1["plant"] - cpu0["plant"]) / n,
+        "graph_cpu_percent": 100.0 * sum(cpu1[k] - cpu0[k] for k in cpu0) / wall,
     }
 
 
@@ -358,9 +397,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("bench/realtime.json"))
-    parser.add_argument("--role", choices=("bench", "controller", "timer"), default="bench")
+    parser.add_argument(
+        "--role", choices=("bench", "controller", "timer", "floor"), default="bench"
+    )
     parser.add_argument("--periods-out", type=Path, help="timer role: its periods")
     parser.add_argument("--ticks-out", type=Path, help="controller role: its tick times")
+    parser.add_argument("--floor-out", type=Path, help="floor role: its ticks")
     parser.add_argument("--duration", type=float, default=DURATION_S)
     parser.add_argument("--keep-dir", type=Path, default=None, help="keep logs under this")
     args = parser.parse_args(own)
@@ -368,21 +410,35 @@ def main(argv: Sequence[str] | None = None) -> int:
         return controller_role(args.ticks_out, args_in[len(own) :])
     if args.role == "timer":
         return timer_role(args.duration, args.periods_out)
+    if args.role == "floor":
+        return floor_role(args.duration, args.floor_out)
     results = run_alone(run, args.quick, args.out, args.keep_dir)
-    rows = [(f"controller, trigger {t}", r["controller"]) for t, r in results["triggers"].items()]
-    for name, st in [*rows, ("bare rclpy timer", results["bare_timer"])]:
-        print(
-            f"{name:26s} p50 {st['period_p50_ms']:.3f} p99 {st['period_p99_ms']:.3f} p99.9 "
-            f"{st['period_p99_9_ms']:.3f} max {st['period_max_ms']:.2f} ms, "
-            f"{st['periods_over_2ms']} periods > 2 ms"
-        )
-    for t, r in results["triggers"].items():
-        print(
-            f"trigger {t}: lost samples {r['lost_samples']:g}, missing commands "
-            f"{r['missing_commands']:g}, late commands {r['late_commands']:g} of "
-            f"{results['trial_samples']}"
-        )
+    print(table(results))
     return 0
+
+
+def table(results: Mapping[str, Any]) -> str:
+    """The variants beside the baselines, one line each."""
+    lines = [
+        f"{'variant':14s} {'bad %':>7s} {'p50':>6s} {'p99':>6s} {'p99.9':>6s} {'max':>7s} "
+        f"{'>2ms':>5s} {'ctl us/tick':>11s} {'plant us':>8s} {'graph %':>7s}"
+    ]
+    for name, v in results["variants"].items():
+        lines.append(
+            f"{name:14s} {v['bad_percent']:7.3f} {v['period_p50_ms']:6.3f} "
+            f"{v['period_p99_ms']:6.3f} {v['period_p99_9_ms']:6.3f} {v['period_max_ms']:7.2f} "
+            f"{v['periods_over_2ms']:5d} {v['controller_cpu_us_per_tick']:11.0f} "
+            f"{v['plant_cpu_us_per_sample']:8.0f} {v['graph_cpu_percent']:7.1f}"
+        )
+    for name in ("bare_timer", "machine_floor"):
+        b = results[name]
+        extra = f", {b['late_percent']:.3f} % of ticks > 0.5 ms late" if "late_percent" in b else ""
+        lines.append(
+            f"{name:14s} {'':>7s} {b['period_p50_ms']:6.3f} {b['period_p99_ms']:6.3f} "
+            f"{b['period_p99_9_ms']:6.3f} {b['period_max_ms']:7.2f} {b['periods_over_2ms']:5d}"
+            + extra
+        )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

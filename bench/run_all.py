@@ -21,11 +21,15 @@ Sections (``--only`` selects some):
    6 joints, against ``solve_ivp`` on the same equations at matched accuracy.
 3. ``ros_lockstep``: ``bench_ros.run()``, lockstep trials through the joint_sim and
    controller nodes against the raw rclpy round-trip rate.
-4. ``realtime``: ``bench_realtime.run()``, the controller's 1 kHz loop (each
-   ``realtime_trigger``: timer, sample) beside the real-time simulator against a bare
-   rclpy timer; keys in ``bench_realtime.run``'s docstring.
+4. ``realtime``: ``bench_realtime.run()``, joint_sim and the controller in real time
+   with each hardening measure alone and all together, against a bare rclpy timer and
+   the machine floor (a bare SCHED_FIFO loop); keys in ``bench_realtime.run``'s docstring.
 5. ``main_job``:
     ``shortened`` (true with --quick), ``iterations``, ``configured_iterations``;
+    ``realtime``: the same record for ``experiment --mode realtime --rt-priority 50``,
+    with ``against_lockstep`` (per ``case/setting``: ``final_rms_realtime``,
+    ``final_rms_lockstep``, ``ratio``, ``trials`` and the summed ``commands_late``,
+    ``commands_missing``, ``samples_lost``);
     ``experiment``: ``argv``, ``ok``, ``error`` (null, or why it failed; ``wall_s`` is then
     the time to the failure), ``wall_s``, ``cpu_s`` (the tree's, from wait4),
     ``peak_rss_kib`` (program -> the largest VmHWM among its processes: ``experiment``
@@ -177,6 +181,17 @@ def _section(name: str, quick: bool, keep: Path | None) -> dict[str, Any]:
     return bench_mainjob.run(quick, say, keep)
 
 
+def _worst_accurate_ratio(main_job: dict[str, Any]) -> float:
+    """The largest final-RMS ratio real time / lockstep of the accurate model (inf if the
+    real-time main job did not complete)."""
+    ratios = [
+        c["ratio"]
+        for key, c in main_job["realtime"].get("against_lockstep", {}).items()
+        if key.startswith("accurate/")
+    ]
+    return max(ratios) if ratios else float("inf")
+
+
 def goals(sections: dict[str, Any]) -> list[dict[str, Any]]:
     """Every goal of the brief with its measured value (absent sections are skipped)."""
     rows: list[tuple[str, str, Callable[[dict[str, Any]], float], float, str]] = [
@@ -209,6 +224,27 @@ def goals(sections: dict[str, Any]) -> list[dict[str, Any]]:
             ">=",
         ),
         ("lockstep through ROS [x real time]", "ros_lockstep", lambda s: s["rtf"], 2.5, ">="),
+        (
+            "late or missing commands (hardening all)",
+            "realtime",
+            lambda s: s["variants"]["all"]["bad_percent"],
+            0.1,
+            "<=",
+        ),
+        (
+            "tick period p99.9 (hardening all)",
+            "realtime",
+            lambda s: s["variants"]["all"]["period_p99_9_ms"],
+            1.5,
+            "<=",
+        ),
+        (
+            "real-time main job: worst accurate-model final RMS / lockstep",
+            "main_job",
+            _worst_accurate_ratio,
+            1.5,
+            "<=",
+        ),
         (
             "lockstep rate / raw round-trip rate",
             "ros_lockstep",
@@ -322,30 +358,65 @@ def table(results: dict[str, Any]) -> str:
             rows.append(("  joint_sim node alone [x real time]", alone["rtf"], None, None, ""))
     if "realtime" in s:
         rt = s["realtime"]
-        b = rt["bare_timer"]
-        for trigger, run in rt["triggers"].items():
-            c = run["controller"]
+        b, floor = rt["bare_timer"], rt["machine_floor"]
+        for variant, v in rt["variants"].items():
             for key, label in (
                 ("period_p50_ms", "p50"),
                 ("period_p99_ms", "p99"),
                 ("period_p99_9_ms", "p99.9"),
                 ("period_max_ms", "max"),
             ):
-                name = f"real-time ({trigger}) tick period {label} [ms]"
-                rows.append((name, c[key], b[key], None, ""))
-            name = f"real-time ({trigger}) periods > 2 ms"
-            rows.append((name, c["periods_over_2ms"], b["periods_over_2ms"], None, ""))
-            name = f"real-time ({trigger}) lost samples (controller)"
-            rows.append((name, run["lost_samples"], None, None, ""))
-            name = f"real-time ({trigger}) missing commands (joint_sim)"
-            rows.append((name, run["missing_commands"], None, None, ""))
-            name = f"real-time ({trigger}) late commands (joint_sim)"
-            rows.append((name, run["late_commands"], None, None, ""))
+                name = f"real-time ({variant}) controller tick period {label} [ms]"
+                goal = mark("tick period p99.9 (hardening all)") if variant == "all" else ""
+                rows.append((name, v[key], b[key], None, goal if label == "p99.9" else ""))
+            name = f"real-time ({variant}) commands late or missing [% of samples]"
+            goal = mark("late or missing commands (hardening all)") if variant == "all" else ""
+            rows.append((name, v["bad_percent"], floor["late_percent"], None, goal))
+            rows.append(
+                (
+                    f"real-time ({variant}) controller CPU per tick [us]",
+                    v["controller_cpu_us_per_tick"],
+                    None,
+                    None,
+                    "",
+                )
+            )
+            rows.append(
+                (
+                    f"real-time ({variant}) graph CPU [% of a core]",
+                    v["graph_cpu_percent"],
+                    None,
+                    None,
+                    "",
+                )
+            )
     if "main_job" in s:
         m = s["main_job"]
         e = m["experiment"]
         label = "main job: experiment wall time [s]" + (" (shortened)" if m["shortened"] else "")
         rows.append((label, e["wall_s"], None, None, "" if e["ok"] else "FAILED (see errors)"))
+        rt = m.get("realtime")
+        if rt is not None:
+            rows.append(
+                (
+                    "main job in real time: wall time [s]",
+                    rt["wall_s"],
+                    e["wall_s"],
+                    rt["wall_s"] / e["wall_s"],
+                    "" if rt["ok"] else "FAILED (see errors)",
+                )
+            )
+            worst = mark("real-time main job: worst accurate-model final RMS / lockstep")
+            for key, c in rt.get("against_lockstep", {}).items():
+                rows.append(
+                    (
+                        f"  {key} final RMS real time / lockstep",
+                        c["final_rms_realtime"],
+                        c["final_rms_lockstep"],
+                        c["ratio"],
+                        worst if key.startswith("accurate/") else "",
+                    )
+                )
         for name, kib in sorted(e["peak_rss_kib"].items(), key=lambda item: -item[1]):
             count = e["processes"][name]
             rows.append(
@@ -374,9 +445,11 @@ def _run_section(name: str, args: argparse.Namespace, results: dict[str, Any]) -
         say(f"  FAILED: {results['errors'][name]}")
         traceback.print_exc()
         return
-    if name == "main_job" and not section["experiment"]["ok"]:
-        results["errors"]["main_job.experiment"] = section["experiment"]["error"]
-        say(f"  the experiment FAILED: {section['experiment']['error']}")
+    if name == "main_job":
+        for mode in ("experiment", "realtime"):
+            if not section[mode]["ok"]:
+                results["errors"][f"main_job.{mode}"] = section[mode]["error"]
+                say(f"  the {mode} experiment FAILED: {section[mode]['error']}")
     section["wall_time_s"] = time.perf_counter() - t0
     section["load_average"] = {"before": load_before, "after": os.getloadavg()[0]}
     section["idle_wait"] = idle

@@ -255,45 +255,36 @@ def _median_record(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return {**_median_of(runs), "runs": runs}
 
 
-def _bare_timer_run(duration: float, work: Path) -> dict[str, Any]:
-    """A bare rclpy 1 kHz timer process for ``duration``; its tick statistics."""
+def _run_role(role: str, duration: float, work: Path, out_flag: str, out: Path) -> None:
+    """This script as a child process in ``role`` for ``duration``; it writes ``out``."""
     logs = work / "logs"
-    periods = work / "timer_periods.npy"
-    timer = script(
-        "timer",
+    child = script(
+        role,
         Path(__file__),
-        ["--role", "timer", "--duration", str(duration), "--periods-out", str(periods)],
+        ["--role", role, "--duration", str(duration), out_flag, str(out)],
         logs,
         ros_env(logs),
     )
     try:
-        timer.start()
-        code = timer.wait(duration + SLACK_S)
+        child.start()
+        code = child.wait(duration + SLACK_S)
     finally:
-        stop_processes([timer])
+        stop_processes([child])
     if code != 0:
-        raise RuntimeError(timer.describe_exit(-1 if code is None else code))
+        raise RuntimeError(child.describe_exit(-1 if code is None else code))
+
+
+def _bare_timer_run(duration: float, work: Path) -> dict[str, Any]:
+    """A bare rclpy 1 kHz timer process for ``duration``; its tick statistics."""
+    periods = work / "timer_periods.npy"
+    _run_role("timer", duration, work, "--periods-out", periods)
     return tick_statistics(np.load(periods))
 
 
 def _floor_run(duration: float, work: Path) -> dict[str, Any]:
     """The machine floor for ``duration``: late ticks, tick period statistics."""
-    logs = work / "logs"
     out = work / "floor.npz"
-    floor = script(
-        "floor",
-        Path(__file__),
-        ["--role", "floor", "--duration", str(duration), "--floor-out", str(out)],
-        logs,
-        ros_env(logs),
-    )
-    try:
-        floor.start()
-        code = floor.wait(duration + SLACK_S)
-    finally:
-        stop_processes([floor])
-    if code != 0:
-        raise RuntimeError(floor.describe_exit(-1 if code is None else code))
+    _run_role("floor", duration, work, "--floor-out", out)
     with np.load(out) as data:
         t, late, fifo = data["t"], data["late"], bool(data["fifo"])
     return {

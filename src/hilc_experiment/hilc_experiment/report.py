@@ -204,7 +204,7 @@ def plot_metrics(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
             ax.legend(fontsize=7)
         if realtime:
             ax = axes[2][col]
-            ax.set_title("real time: commands not applied (o, late + missing), samples lost (x)")
+            ax.set_title("real time: commands late or missing (o), samples lost (x)", fontsize=10)
             ax.set_xlabel("iteration")
             ax.set_ylabel("samples per trial")
             ax.grid(alpha=0.3)

@@ -418,7 +418,7 @@ def table(results: Mapping[str, Any]) -> str:
         lines.append(
             f"{name:14s} {v['bad_percent']:7.3f} {v['period_p50_ms']:6.3f} "
             f"{v['period_p99_ms']:6.3f} {v['period_p99_9_ms']:6.3f} {v['period_max_ms']:7.2f} "
-            f"{v['periods_over_2ms']:5d} {v['controller_cpu_us_per_tick']:11.0f} "
+            f"{v['periods_over_2ms']:5.0f} {v['controller_cpu_us_per_tick']:11.0f} "
             f"{v['plant_cpu_us_per_sample']:8.0f} {v['graph_cpu_percent']:7.1f}"
         )
     for name in ("bare_timer", "machine_floor"):
@@ -426,7 +426,7 @@ def table(results: Mapping[str, Any]) -> str:
         extra = f", {b['late_percent']:.3f} % of ticks > 0.5 ms late" if "late_percent" in b else ""
         lines.append(
             f"{name:14s} {'':>7s} {b['period_p50_ms']:6.3f} {b['period_p99_ms']:6.3f} "
-            f"{b['period_p99_9_ms']:6.3f} {b['period_max_ms']:7.2f} {b['periods_over_2ms']:5d}"
+            f"{b['period_p99_9_ms']:6.3f} {b['period_max_ms']:7.2f} {b['periods_over_2ms']:5.0f}"
             + extra
         )
     return "\n".join(lines)

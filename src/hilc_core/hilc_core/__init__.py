@@ -16,7 +16,9 @@ One module per concept:
 * :mod:`~hilc_core.ilc`: the reference and torque ILC and their hybrid gains (eqs. 17-33);
   :mod:`~hilc_core.metrics`: the figures of a trial;
 * :mod:`~hilc_core.convergence`: Theorem 1 over frequency and uncertainty (Fig. 6);
-* :mod:`~hilc_core.runner`: closed-loop trials offline, around any plant.
+* :mod:`~hilc_core.runner`: closed-loop trials offline, around any plant;
+* :mod:`~hilc_core.identification`: the nominal model identified from one closed-loop
+  trial (excitation, closed-loop frequency responses, the physical fit).
 
 The names below are the public API; everything else is internal.
 """
@@ -30,6 +32,15 @@ from .convergence import (
     loop_response,
     setting_beta,
     uncertainty_analysis,
+)
+from .identification import (
+    ExcitationParams,
+    IdentificationError,
+    IdentificationParams,
+    IdentificationResult,
+    IdentTrial,
+    design_excitation,
+    identify,
 )
 from .ilc import (
     SETTINGS,
@@ -83,12 +94,17 @@ __all__ = [
     "ConfigError",
     "Diagnostics",
     "DiscreteModel",
+    "ExcitationParams",
     "FeedbackController",
     "FeedbackParams",
     "Feedforward",
     "FloatArray",
     "GainRule",
     "ILCParams",
+    "IdentTrial",
+    "IdentificationError",
+    "IdentificationParams",
+    "IdentificationResult",
     "IntArray",
     "JointModels",
     "Learner",
@@ -108,10 +124,12 @@ __all__ = [
     "UncertaintyResult",
     "ZeroPhaseLowPass",
     "beta_curves",
+    "design_excitation",
     "design_q",
     "desired_load",
     "feedforward",
     "from_params",
+    "identify",
     "initial_state",
     "inverse_of",
     "joint_models",

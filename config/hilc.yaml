@@ -89,6 +89,36 @@ experiment:                            # the main job (hilc_ros.experiment), not
       dm: 1.0
       dl: 1.0
 
+identification:                        # the identification trial and fit (identify), not a node
+  ros__parameters:
+    excitation:                        # odd random-phase multisine r = tau_ff on a motor speed ramp
+      period: 2.0                      # s, T_p: a whole number of seconds keeps d_fm (1 Hz) on a bin
+      periods: 7                       # measured periods, averaged
+      lead_in: 4.0                     # s before the first measured period (ramp-up, d_fm onset at 3 s)
+      stop: 2.0                        # s after the last one (fade-out, deceleration to rest)
+      band: [0.5, 60.0]                # Hz, excited odd lines: anti-resonance 10.7, resonance 18.6
+      rms_torque: 0.35                 # N m, RMS of the flat part of the spectrum
+      boost_corner: 6.0                # Hz, amplitudes x corner/f below (|S| ~ 1e-3 at 0.5 Hz)
+      rolloff_corner: 40.0             # Hz, amplitudes / sqrt(1 + (f/corner)^2) above
+      detection_every: 4               # one unexcited detection line per 4 candidate lines
+      min_motor_velocity: 10.0         # rad/s, rounded up to 11.0 (transmission error on an odd line)
+      direction: -1                    # ramp sign: -1 moves the load away from the spring rig
+      disturbance_lines: [1.0]         # Hz, known disturbance lines left out (d_fm)
+      fade: 0.5                        # s, raised-cosine fade of r
+      accel: 1.0                       # s, raised-cosine acceleration of the ramp
+      max_peak: 4.0                    # N m, bound on |r| (inside the 5 N m limit even open loop)
+      crest_iterations: 200            # crest-factor optimization by iterated clipping
+      seed: 0                          # random phases
+    safety:                            # checked on the prediction (/** model) and on the recording
+      load_min: -4.0                   # rad, lowest load angle allowed (the ramp travels -2.54 rad)
+      load_max: 0.5                    # rad, highest (joint_sim's spring rig engages at 0.5557)
+      prior_friction: 0.1              # N m, Coulomb torque assumed in the prediction
+    fit:
+      covariance: scaled               # scaled | hc3
+      fit_dl: false                    # dl stays 0 (collinear with dj and dm)
+      general: true                    # also the general LTI fit (structure check)
+      smoothing: 1                     # detection lines averaged on each side
+
 controller:
   ros__parameters:
     mode: lockstep                     # lockstep (answer each sample) | realtime (1 kHz loop)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from hilc_core.config import ConfigError, ParameterFile, from_params, param
+from hilc_core.identification import IdentificationParams
 from hilc_core.params import DYNAMIC_PARAMETERS, CommonParams
 from hilc_ros.controller import ControllerParams
 from hilc_ros.learner import LearnerParams
@@ -26,6 +27,8 @@ from joint_sim.params import SimParams
 
 #: The section of the parameter file that configures the main job.
 EXPERIMENT = "experiment"
+#: The section that configures the identification trial (``identify``).
+IDENTIFICATION = "identification"
 #: The project's parameter file, as the hilc_ros package installs it.
 CONFIG_PACKAGE, CONFIG_FILE = "hilc_ros", Path("config") / "hilc.yaml"
 
@@ -112,6 +115,8 @@ class HilcConfig:
         Each node's own section (the simulator's per-joint lists broadcast).
     experiment
         The main job's section.
+    identification
+        The identification trial's section.
     """
 
     file: ParameterFile
@@ -121,6 +126,7 @@ class HilcConfig:
     recorder: RecorderParams
     learner: LearnerParams
     experiment: ExperimentParams
+    identification: IdentificationParams
 
     @classmethod
     def load(cls, path: str | Path) -> HilcConfig:
@@ -143,19 +149,24 @@ class HilcConfig:
             Naming the section's parameter, what was expected and what was given.
         """
         unknown = [
-            s for s in file.sections if s.lstrip("/") not in (*names.NODES, EXPERIMENT, "**")
+            s
+            for s in file.sections
+            if s.lstrip("/") not in (*names.NODES, EXPERIMENT, IDENTIFICATION, "**")
         ]
         if unknown:
             raise ConfigError(
                 f"{file.source}: unknown section {unknown[0]!r} (expected /**, "
-                f"{', '.join(names.NODES)} or {EXPERIMENT})"
+                f"{', '.join(names.NODES)}, {EXPERIMENT} or {IDENTIFICATION})"
             )
         common, sim = file.node_config(names.JOINT_SIM, SimParams)
         _, controller = file.node_config(names.CONTROLLER, ControllerParams)
         _, recorder = file.node_config(names.RECORDER, RecorderParams)
         _, learner = file.node_config(names.LEARNER, LearnerParams)
         experiment = from_params(ExperimentParams, file.section(EXPERIMENT), where=EXPERIMENT)
-        return cls(file, common, sim, controller, recorder, learner, experiment)
+        identification = from_params(
+            IdentificationParams, file.section(IDENTIFICATION), where=IDENTIFICATION
+        )
+        return cls(file, common, sim, controller, recorder, learner, experiment, identification)
 
     def updated(self, changes: Mapping[str, Mapping[str, Any]]) -> HilcConfig:
         """A copy with ``changes`` (section -> nested or dotted parameters), validated.
@@ -174,6 +185,7 @@ class HilcConfig:
 
 __all__ = [
     "EXPERIMENT",
+    "IDENTIFICATION",
     "ExperimentParams",
     "HilcConfig",
     "ModelErrorParams",

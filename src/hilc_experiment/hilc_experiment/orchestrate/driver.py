@@ -343,8 +343,11 @@ class Orchestrator:
             self.spin_for(SETTLE_S, "letting the nodes' topics match")
             self._settled = True
 
-    def run_trial(self, trial_id: int) -> str:
+    def run_trial(self, trial_id: int, await_next: bool = True) -> str:
         """Run trial ``trial_id`` (its arrays published) to the learner's next arrays.
+
+        ``await_next=False`` without a learner process: return once the bag is recorded
+        (a trial nothing learns from, such as an identification trial).
 
         Returns
         -------
@@ -381,7 +384,8 @@ class Orchestrator:
         self.spin_until(recorded, f"waiting for the bag of trial {trial_id}", log="recorder")
         bag = self.recorded[-1]
         if learner is None:
-            self.wait_for_next_trial(trial_id + 1)
+            if await_next:
+                self.wait_for_next_trial(trial_id + 1)
             return bag
         # A bag the learner refuses never yields the next arrays: its log line (written by
         # hilc_ros.learner.node) ends the wait at once with the reason, not at the timeout.

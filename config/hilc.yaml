@@ -117,7 +117,7 @@ identification:                        # the identification trial and fit (ident
       covariance: scaled               # scaled | hc3
       fit_dl: false                    # dl stays 0 (collinear with dj and dm)
       general: true                    # also the general LTI fit (structure check)
-      smoothing: 1                     # detection lines averaged on each side
+      smoothing: 3                     # detection lines averaged on each side (7 of 14)
 
 controller:
   ros__parameters:

@@ -185,7 +185,11 @@ class FitParams:
     fit_dl: bool = param(False, "also fit dl (nearly collinear with dj and dm; 0 otherwise)")
     general: bool = param(True, "also fit the general LTI model (a check of the structure)")
     smoothing: int = param(
-        1, "half-width of the average over detection lines' powers [lines]", lo=0, hi=100
+        3,
+        "half-width of the average over detection lines' powers [lines]: 3 calibrates the "
+        "intervals for broadband torque noise too (1 under-covers it)",
+        lo=0,
+        hi=100,
     )
 
 
@@ -779,7 +783,7 @@ def frf_closed_loop(
     motor: FloatArray,
     load: FloatArray,
     r: FloatArray,
-    smoothing: int = 1,
+    smoothing: int = 3,
 ) -> FRF:
     """Frequency responses of P_mu and P_lu from closed-loop data (indirect method).
 
@@ -1505,7 +1509,7 @@ class IdentTrial:
         d = record.data
         return cls(timeline, d.torque, d.motor, d.load, record.feedforward.torque, source)
 
-    def frf(self, joint: int = 0, smoothing: int = 1) -> FRF:
+    def frf(self, joint: int = 0, smoothing: int = 3) -> FRF:
         """The FRFs of one joint (:func:`frf_closed_loop`)."""
         return frf_closed_loop(
             self.timeline,

@@ -103,8 +103,9 @@ def test_the_graph_trial_is_the_offline_trial(
 def test_goals_through_the_graph(
     identified: tuple[Path, HilcConfig, IdentificationResult, list[str]],
 ) -> None:
-    # Two periods average less than the goals' seven: the intervals are wider by about
-    # sqrt(7/2); the goals' error bounds are still 40 times the offline errors (0.1 %).
+    # Two periods average less than the goals' seven (the intervals are wider by about
+    # sqrt(7/2)), yet the offline errors of 7 periods (under 0.1 % for Jm, Jl, kj, dj,
+    # about 1 % for dm; docs/IDENTIFICATION.md) leave the goals' 5 % and 25 % far away.
     _, config, result, _ = identified
     for row in result.rows(config.sim.plant):
         assert row.error is not None

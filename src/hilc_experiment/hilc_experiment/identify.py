@@ -160,7 +160,9 @@ def _describe(report: SafetyReport) -> str:
 class _Progress:
     """Progress lines while the trial runs: joint_sim's sample count from /diagnostics."""
 
-    def __init__(self, orchestrator: Orchestrator, n_samples: int, dt: float, say: Any) -> None:
+    def __init__(
+        self, orchestrator: Orchestrator, n_samples: int, dt: float, say: Callable[[str], None]
+    ) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
 
         self.n_samples, self.dt, self.say = n_samples, dt, say
@@ -273,6 +275,19 @@ def record(
         progress.started = time.monotonic()
         bag = Path(orchestrator.run_trial(TRIAL_ID, await_next=False))
         say(f"  recorded {bag} in {time.monotonic() - progress.started:.1f} s")
+        # Beside the bag at once: a bag without its timeline cannot be identified from.
+        metadata = report.write_json(
+            {
+                **tl.to_dict(),
+                "trial_id": TRIAL_ID,
+                "n_samples": excitation.n_samples,
+                "joint_names": list(config.common.joint_names),
+                "excitation": to_params(excitation.params),
+                "design": excitation.summary(),
+                "predicted": [r.to_dict() for r in predicted],
+            },
+            bag / METADATA_FILE,
+        )
         stopped = orchestrator.close()
     failed = [
         orchestrator.processes[name].describe_exit(code)
@@ -281,17 +296,6 @@ def record(
     ]
     if failed:
         raise RunError("a node did not exit cleanly:\n" + "\n".join(failed))
-    metadata = bag / METADATA_FILE
-    content = {
-        **tl.to_dict(),
-        "trial_id": TRIAL_ID,
-        "n_samples": excitation.n_samples,
-        "joint_names": list(config.common.joint_names),
-        "excitation": to_params(excitation.params),
-        "design": excitation.summary(),
-        "predicted": [r.to_dict() for r in predicted],
-    }
-    report.write_json(content, metadata)
     return Recording(run_dir, bag, metadata, excitation, predicted, time.monotonic() - started)
 
 

@@ -34,6 +34,8 @@ def experiment(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     data.setdefault("experiment", {"ros__parameters": {}})["ros__parameters"].update(
         {"iterations": ITERATIONS, "settings": SETTINGS}
     )
+    # a 9 s identification trial (two measured periods) for the identified case
+    data["identification"]["ros__parameters"]["excitation"].update({"periods": 2, "stop": 1.0})
     config = tmp / "short.yaml"
     config.write_text(yaml.safe_dump(data))
     out = tmp / "report"
@@ -50,7 +52,16 @@ def test_results_json_is_complete(experiment: tuple[Path, dict]) -> None:
     on_disk = json.loads((out / "results.json").read_text())
     assert on_disk == json.loads(json.dumps(results))
     assert on_disk["schema"] == "hilc.results/2"
-    assert set(on_disk["cases"]) == {"accurate", "model_error"}
+    assert set(on_disk["cases"]) == {"accurate", "model_error", "identified"}
+    # the identified case's nominal model is the identification's, beside the truth
+    params = {(r["joint"], r["parameter"]): r for r in on_disk["identification"]["parameters"]}
+    nominal = on_disk["cases"]["identified"]["nominal_model"]
+    for name in ("jm", "jl", "kj", "dj", "dm"):
+        row = params[("joint1", name)]
+        assert nominal[name] == [row["value"]]
+        assert row["true"] == on_disk["config"]["parameters"]["joint_sim"]["ros__parameters"][
+            "plant"
+        ][name][0]
     fields = {
         "trial_id", "load_rms", "load_max", "true_load_rms", "true_load_max",
         "ep_rms", "gamma_u", "gamma_r", "counts", "source",
@@ -76,7 +87,11 @@ def test_results_json_is_complete(experiment: tuple[Path, dict]) -> None:
         assert path.stat().st_size > 0, name
         if name.endswith(".png"):
             assert path.read_bytes()[:4] == b"\x89PNG"
-    assert "| accurate nominal model | RefILC(L)+TrqILC(L) |" in (out / "README.md").read_text()
+    readme = (out / "README.md").read_text()
+    assert "| accurate nominal model | RefILC(L)+TrqILC(L) |" in readme
+    assert "| identified nominal model | RefILC(L)+TrqILC(L) |" in readme
+    assert "## Identified model" in readme
+    assert (out / "identification" / "frf_joint1.png").read_bytes()[:4] == b"\x89PNG"
 
 
 @pytest.mark.slow

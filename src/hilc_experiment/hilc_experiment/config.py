@@ -98,6 +98,11 @@ class ExperimentParams:
         min_len=1,
     )
     trial_timeout: float = param(120.0, "wall time allowed per trial through ROS [s]", lo=1.0)
+    identified: bool = param(
+        True,
+        "add the 'identified' case: the nominal model identified from joint_sim through the "
+        "node graph first (the identification section), then the settings with it",
+    )
     model_error: ModelErrorParams = field(default_factory=ModelErrorParams)
 
 

@@ -1,7 +1,8 @@
 """The main job: the paper's experiment through the ROS 2 node graph, and its report.
 
-Two cases (the nominal model accurate, and 15 % off in the dynamic parameters) times the
-paper's three settings, each an initial run plus ``iterations`` learning iterations, run
+Three cases (the nominal model accurate, 15 % off in the dynamic parameters, and
+identified from joint_sim through the graph: :func:`hilc_experiment.identify.identified_model`)
+times the paper's three settings, each an initial run plus ``iterations`` learning iterations, run
 through the real nodes (:func:`hilc_experiment.orchestrate.run_trials`), in lockstep (the
 default: deterministic) or in real time (``--mode realtime``: wall-clock 1 kHz; each
 trial's late and missing commands and lost samples are counted beside its errors). Every
@@ -278,7 +279,21 @@ def run_experiment(
         "cases": {},
     }
     all_series: dict[str, dict[str, SettingSeries]] = {}
-    for case in cases(sim, exp.model_error):
+    case_list = cases(sim, exp.model_error)
+    if exp.identified:
+        from .identify import identified_model
+
+        say("identification: the nominal model from joint_sim, through the node graph")
+        identification = identified_model(
+            loaded.updated({names.JOINT_SIM: {"mode": mode}, names.CONTROLLER: {"mode": mode}}),
+            out / "identification",
+            true=sim.plant,
+            timeout_s=exp.trial_timeout,
+            say=lambda line: say(f"  {line}"),
+        )
+        results["identification"] = identification.to_dict(sim.plant)
+        case_list.append(Case("identified", "identified nominal model", identification.model))
+    for case in case_list:
         say(f"case: {case.title}")
         case_data: dict[str, Any] = {
             "title": case.title,

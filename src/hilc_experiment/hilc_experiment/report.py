@@ -50,7 +50,11 @@ NAMES = {
     "trqilc_m": "TrqILC(M)",
     "trqilc_l": "TrqILC(L)",
 }
-CASE_TITLES = {"accurate": "accurate nominal model", "model_error": "15 % model error"}
+CASE_TITLES = {
+    "accurate": "accurate nominal model",
+    "model_error": "15 % model error",
+    "identified": "identified nominal model",
+}
 
 
 @dataclass(frozen=True)
@@ -274,9 +278,12 @@ def results_table(results: Mapping[str, Any], floor: Floor) -> str:
         for key, run in case_data["settings"].items():
             last = run["iterations"][-1]
             rows.append((key, worst(last["load_max"]), worst(last["load_rms"])))
+        accurate = results["cases"].get("accurate", {}).get("settings", {})
         for key, mx, rms in rows:
             p_max, p_rms = PAPER.get(case, {}).get(key, (math.nan, math.nan))
-            goal = goal_met(case, key, mx, rms, floor)
+            reference = accurate.get(key)
+            accurate_rms = worst(reference["iterations"][-1]["load_rms"]) if reference else None
+            goal = goal_met(case, key, mx, rms, floor, accurate_rms)
             lines.append(
                 f"| {CASE_TITLES.get(case, case)} | {NAMES.get(key, key)} | {_fmt(p_max)} | "
                 f"{_fmt(p_rms)} | {_fmt(mx)} | {_fmt(rms)} | {goal} |"
@@ -284,15 +291,25 @@ def results_table(results: Mapping[str, Any], floor: Floor) -> str:
     return "\n".join(lines)
 
 
-def goal_met(case: str, key: str, load_max: float, load_rms: float, floor: Floor) -> str:
+def goal_met(
+    case: str,
+    key: str,
+    load_max: float,
+    load_rms: float,
+    floor: Floor,
+    accurate_rms: float | None = None,
+) -> str:
     """The issue's goal for a row, as 'yes'/'no'/'-' (no goal for this row).
 
     Accurate model: every learning setting's max and RMS at or below the larger of the
     paper's value and 1.1 x the quantization floor. Model error: RefILC(L)+TrqILC(L)'s RMS
-    within 1.5 x the floor.
+    within 1.5 x the floor. Identified model: each setting's RMS within 1.1 x the accurate
+    case's (``accurate_rms``).
     """
     if key == "none":
         return "-"
+    if case == "identified":
+        return "-" if accurate_rms is None else ("yes" if load_rms <= 1.1 * accurate_rms else "no")
     if case == "accurate":
         p_max, p_rms = PAPER["accurate"].get(key, (0.0, 0.0))
         ok = load_max <= max(p_max, 1.1 * floor.max) and load_rms <= max(p_rms, 1.1 * floor.rms)
@@ -300,6 +317,26 @@ def goal_met(case: str, key: str, load_max: float, load_rms: float, floor: Floor
     if case == "model_error" and key == "refilc_l+trqilc_l":
         return "yes" if load_rms <= 1.5 * floor.rms else "no"
     return "-"
+
+
+def identification_section(identification: Mapping[str, Any]) -> str:
+    """Markdown: the identified parameters beside the simulator's true ones (issue 17)."""
+    lines = [
+        "## Identified model (one identification trial through the graph, docs/IDENTIFICATION.md)",
+        "",
+        "| joint | parameter | identified | 95 % interval | true | error | true inside |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in identification["parameters"]:
+        lo, hi = row["ci95"]
+        error = "-" if row["error"] is None else f"{100.0 * row['error']:+.2f} %"
+        true = "-" if row["true"] is None else f"{row['true']:.4g}"
+        inside = {True: "yes", False: "no", None: "-"}[row["inside"]]
+        lines.append(
+            f"| {row['joint']} | {row['parameter']} [{row['unit']}] | {row['value']:.4g} | "
+            f"{lo:.4g} .. {hi:.4g} | {true} | {error} | {inside} |"
+        )
+    return "\n".join(lines)
 
 
 def ranking(results: Mapping[str, Any], case: str) -> list[str]:
@@ -328,7 +365,8 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
         results_table(results, floor),
         "",
         "Goals (issue 6): accurate model, every setting at or below the larger of the paper's "
-        "value and 1.1 x the floor; 15 % error, RefILC(L)+TrqILC(L) RMS within 1.5 x the floor.",
+        "value and 1.1 x the floor; 15 % error, RefILC(L)+TrqILC(L) RMS within 1.5 x the floor. "
+        "(Issue 17) identified model: every setting's RMS within 1.1 x the accurate case's.",
         "",
         "## Ranking of the three settings (final RMS, best first)",
         "",
@@ -355,6 +393,8 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
         lines.append(
             f"- {CASE_TITLES.get(case, case)}: {order} (paper: {paper_rank.get(case, '-')})"
         )
+    if "identification" in results:
+        lines += ["", identification_section(results["identification"])]
     conv = results.get("convergence", {})
     if conv:
         lines += [
@@ -387,6 +427,9 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
         "- `model_following_*.png`: |e_p| per iteration (Fig. 8a)",
         "- `metrics_per_iteration.png`: RMS and max load error per iteration",
         "- `fig6_beta.png`: |beta_r|, |beta_u| with +-50 % uncertainty (Fig. 6)",
+        "- `identification/frf_<joint>.png`, `identification/spectra_<joint>.png`: the "
+        "identified case's measured and fitted frequency responses, and the excitation's "
+        "spectra (docs/IDENTIFICATION.md)",
         "",
         "`results.json` holds every number (schema in the top-level README). Why the simulation "
         "and the paper differ, with evidence: `docs/RESULTS.md`.",

@@ -59,9 +59,10 @@ def test_results_json_is_complete(experiment: tuple[Path, dict]) -> None:
     for name in ("jm", "jl", "kj", "dj", "dm"):
         row = params[("joint1", name)]
         assert nominal[name] == [row["value"]]
-        assert row["true"] == on_disk["config"]["parameters"]["joint_sim"]["ros__parameters"][
-            "plant"
-        ][name][0]
+        assert (
+            row["true"]
+            == on_disk["config"]["parameters"]["joint_sim"]["ros__parameters"]["plant"][name][0]
+        )
     fields = {
         "trial_id", "load_rms", "load_max", "true_load_rms", "true_load_max",
         "ep_rms", "gamma_u", "gamma_r", "counts", "source",

@@ -34,6 +34,8 @@ KEY_JOINT_NAMES = "hilc.joint_names"
 KEY_NAMESPACE = "hilc.namespace"
 KEY_CLOSED_BY = "hilc.closed_by"
 KEY_MISSING = "hilc.missing"
+#: SHA-256 (hex) of the bag's storage file, written on close and verified by the reader.
+KEY_SHA256 = "hilc.sha256"
 
 
 def bag_path(output_dir: str | Path, trial_id: int) -> Path:
@@ -68,6 +70,7 @@ __all__ = [
     "KEY_MISSING",
     "KEY_NAMESPACE",
     "KEY_N_SAMPLES",
+    "KEY_SHA256",
     "KEY_TRIAL_ID",
     "RECORDED_TOPICS",
     "SAMPLE_TOPICS",

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import math
 import struct
 from collections.abc import Iterator, Mapping
@@ -48,9 +49,18 @@ from std_msgs.msg import Float64MultiArray, UInt32
 
 from ..protocol import MessageError, labels, names, stamps
 from ..protocol.messages import command_label, unpack_feedforward
+from . import mcap
 from .errors import BagError
-from .layout import KEY_DT, KEY_N_SAMPLES, KEY_NAMESPACE, KEY_TRIAL_ID, resolve
-from .writer import Values
+from .layout import (
+    KEY_CLOSED_BY,
+    KEY_DT,
+    KEY_N_SAMPLES,
+    KEY_NAMESPACE,
+    KEY_SHA256,
+    KEY_TRIAL_ID,
+    resolve,
+)
+from .writer import OPEN, Values
 
 
 @dataclass(frozen=True)
@@ -330,22 +340,66 @@ def _namespace(custom: Mapping[str, str], topics: list[str]) -> str:
     return "/"
 
 
-def _messages(path: Path, custom: Mapping[str, str]) -> Iterator[tuple[str, int, bytes]]:
+def storage_file(path: Path, info: Mapping[str, Any]) -> Path:
+    """The bag's one storage file (``relative_file_paths``); BagError if there is none."""
+    files = info.get("relative_file_paths") or []
+    if not isinstance(files, list) or len(files) != 1:
+        raise BagError(f"{path}: expected one storage file in metadata.yaml, found {files!r}")
+    return path / str(files[0])
+
+
+def verify_digest(path: Path, info: Mapping[str, Any], custom: Mapping[str, str]) -> None:
+    """Refuse a bag whose storage file differs from the SHA-256 its metadata records.
+
+    Bags without ``hilc.sha256`` (other tools', or not closed) are not checked here; the
+    chunks' CRCs still are.
+    """
+    expected = custom.get(KEY_SHA256)
+    if expected is None:
+        return
+    storage = storage_file(path, info)
+    digest = hashlib.sha256()
+    try:
+        with storage.open("rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+    except OSError as exc:
+        raise BagError(f"{path}: cannot read {storage.name} ({exc.strerror or exc})") from None
+    if digest.hexdigest() != expected:
+        raise BagError(
+            f"{path}: {storage.name} is corrupt: its SHA-256 is {digest.hexdigest()[:16]}..., "
+            f"the metadata records {expected[:16]}... (the file changed after the recorder "
+            "closed it)"
+        )
+
+
+def is_open(custom: Mapping[str, str]) -> bool:
+    """Whether a bag was never closed (its recorder stopped while writing it)."""
+    return custom.get(KEY_CLOSED_BY) == OPEN
+
+
+def _messages(
+    path: Path, info: Mapping[str, Any], custom: Mapping[str, str]
+) -> Iterator[tuple[str, int, bytes]]:
     """(protocol topic, timestamp, raw) of every message; storage errors as BagError.
 
-    Topics outside the protocol (or another namespace's) are skipped.
+    Topics outside the protocol (or another namespace's) are skipped. A bag never closed
+    is read front to back (:func:`hilc_ros.bag.mcap.scan`): what was flushed before the
+    recorder stopped.
     """
+    if is_open(custom):
+        scanned, messages = mcap.scan(storage_file(path, info))
+        types = {topic: msgtype for topic, _enc, msgtype in scanned.channels.values()}
+        relative = _relative(path, custom, types)
+        for cid, timestamp, raw in messages:
+            ours = relative.get(scanned.channels[cid][0])
+            if ours is not None:
+                yield ours, timestamp, raw
+        return
+    verify_digest(path, info, custom)
     try:
         with Reader(path) as reader:
-            types = {c.topic: c.msgtype for c in reader.connections}
-            namespace = _namespace(custom, list(types))
-            relative = {resolve(namespace, t): t for t in names.TOPICS}
-            for topic, msgtype in types.items():
-                ours = relative.get(topic)
-                if ours is not None and msgtype != names.TOPICS[ours].msgtype:
-                    raise BagError(
-                        f"{path}: {topic} has type {msgtype}, expected {names.TOPICS[ours].msgtype}"
-                    )
+            relative = _relative(path, custom, {c.topic: c.msgtype for c in reader.connections})
             for connection, timestamp, raw in reader.messages():
                 ours = relative.get(connection.topic)
                 if ours is not None:
@@ -358,6 +412,19 @@ def _messages(path: Path, custom: Mapping[str, str]) -> Iterator[tuple[str, int,
         raise BagError(
             f"{path}: cannot read the bag's storage ({type(exc).__name__}: {exc})"
         ) from None
+
+
+def _relative(path: Path, custom: Mapping[str, str], types: Mapping[str, str]) -> dict[str, str]:
+    """Resolved topic -> protocol topic, each recorded topic's type checked."""
+    namespace = _namespace(custom, list(types))
+    relative = {resolve(namespace, t): t for t in names.TOPICS}
+    for topic, msgtype in types.items():
+        ours = relative.get(topic)
+        if ours is not None and msgtype != names.TOPICS[ours].msgtype:
+            raise BagError(
+                f"{path}: {topic} has type {msgtype}, expected {names.TOPICS[ours].msgtype}"
+            )
+    return relative
 
 
 def read_trial(
@@ -405,8 +472,15 @@ def read_trial(
     """
     path = Path(path)
     policy = GapPolicy() if gaps is None else gaps
-    custom = _custom_data(path, read_metadata(path))
+    info = read_metadata(path)
+    custom = _custom_data(path, info)
     _check_custom(path, custom, n_samples, dt)
+    if is_open(custom) and not allow_missing:
+        raise BagError(
+            f"{path}: incomplete: the recorder stopped before closing it (killed, or the "
+            "disk was full); what it had recorded is kept, but a trial is learned only from "
+            "a closed bag: set it aside and run the trial again (run_trials --resume does)"
+        )
     period_ns = stamps.dt_ns(dt)
     signals = {
         names.MOTOR_ENCODER: _Signal(path, names.MOTOR_ENCODER, n_joints, n_samples),
@@ -422,7 +496,7 @@ def read_trial(
     # (label, torques): aligned once the bag's trial is known
     commands_read: list[tuple[str, Any]] = []
 
-    for topic, _timestamp, raw in _messages(path, custom):
+    for topic, _timestamp, raw in _messages(path, info, custom):
         try:
             if topic in (names.MOTOR_ENCODER, names.LOAD_ENCODER):
                 msg = deserialize_message(raw, JointState)
@@ -626,6 +700,9 @@ __all__ = [
     "RecordedTrial",
     "TopicAlignment",
     "TrialQuality",
+    "is_open",
     "read_metadata",
     "read_trial",
+    "storage_file",
+    "verify_digest",
 ]

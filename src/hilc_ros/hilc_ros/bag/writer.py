@@ -1,6 +1,7 @@
 """Writing trial bags: the recorder's writer, and :func:`write_trial` for tests and tools.
 
-Every message is stored as the CDR bytes that arrived, timestamped with the trial time
+Every message is stored as the exact CDR that arrived (without the bytes rclpy may
+append, :func:`hilc_ros.protocol.cdr.exact`), timestamped with the trial time
 of the sample it belongs to (:mod:`hilc_ros.protocol.stamps`), so a bag sorts by sample
 and ``ros2 bag play`` replays the trial in order:
 
@@ -14,6 +15,9 @@ and ``ros2 bag play`` replays the trial in order:
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import os
 from collections import Counter
 from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from functools import cache
@@ -21,16 +25,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from hilc_core.ilc import Feedforward, TrialData
 from hilc_core.types import FloatArray
 from rclpy.serialization import serialize_message
 from rosbags.interfaces import Qos
-from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt32
 
-from ..protocol import names, stamps
+from ..protocol import cdr, names, stamps
 from ..protocol.messages import (
     command_label_of,
     encoder_message,
@@ -40,7 +44,8 @@ from ..protocol.messages import (
 )
 from ..protocol.qos import bag_profile
 from .errors import BagError
-from .layout import RECORDED_TOPICS, resolve, trial_custom_data
+from .layout import KEY_CLOSED_BY, KEY_SHA256, RECORDED_TOPICS, resolve, trial_custom_data
+from .mcap import McapStream
 
 #: Per-joint values: a sequence or a 1-D array.
 Values = Sequence[float] | FloatArray
@@ -48,13 +53,21 @@ Values = Sequence[float] | FloatArray
 
 @cache
 def _typestore() -> Any:
-    # Only for the connections' message definitions and type hashes (the data is the
-    # CDR that rclpy serialized); Jazzy's, to match what a Jazzy ros2 bag would write.
+    # Only for the message definitions and type hashes; Jazzy's, as a Jazzy ros2 bag has.
     return get_typestore(Stores.ROS2_JAZZY)
 
 
 class TrialBagWriter:
     """Write one trial bag (rosbag2 directory, MCAP storage, metadata version 9).
+
+    Crash-safe: ``metadata.yaml`` is written first, marked open (custom data
+    ``hilc.closed_by: open``), and the MCAP file is written in small flushed chunks
+    (:mod:`.mcap`), so that a recorder killed mid-trial leaves a bag that
+    :func:`hilc_ros.bag.read_trial` recognizes as incomplete and can still read. On
+    :meth:`close` the metadata is rewritten as rosbag2 writes it (``ros_distro: jazzy``,
+    message counts, offered QoS, type hashes) with the storage file's SHA-256
+    (``hilc.sha256``), which the reader verifies. Messages are stored as exact CDR
+    (:func:`hilc_ros.protocol.cdr.exact`).
 
     Parameters
     ----------
@@ -75,7 +88,7 @@ class TrialBagWriter:
     Raises
     ------
     BagError
-        If the directory exists or cannot be created.
+        If the directory exists or cannot be created (a full disk: nothing is left).
     """
 
     def __init__(
@@ -90,43 +103,215 @@ class TrialBagWriter:
     ) -> None:
         self.path = Path(path)
         qos = qos or {}
-        try:
-            self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-            for key, value in custom_data.items():
-                self._writer.set_custom_data(key, value)
-            self._writer.open()
-        except (WriterError, OSError) as exc:
-            raise BagError(f"{self.path}: cannot create the bag ({exc})") from None
-        self._connections: dict[str, Any] = {}
+        self.custom_data = dict(custom_data)
+        self._storage = self.path / f"{self.path.name}.mcap"
+        self._topics: dict[str, tuple[str, str, str, list[Qos]]] = {}
         for topic in topics:
+            msgtype = names.TOPICS[topic].msgtype
             profiles = list(qos.get(topic) or [bag_profile(topic, n_samples)])
-            self._connections[topic] = self._writer.add_connection(
-                resolve(namespace, topic),
-                names.TOPICS[topic].msgtype,
-                typestore=_typestore(),
-                offered_qos_profiles=profiles,
-            )
-        self.counts: dict[str, int] = dict.fromkeys(self._connections, 0)
+            self._topics[topic] = (resolve(namespace, topic), msgtype, _rihs01(msgtype), profiles)
+        self._channels: dict[str, int] = {}
         self.closed = False
+        try:
+            self.path.mkdir()
+        except OSError as exc:
+            raise BagError(f"{self.path}: cannot create the bag ({exc})") from None
+        try:
+            self._stream = McapStream(self._storage, f"hilc {_LIBRARY}")
+            schemas: dict[str, int] = {}
+            for topic, (resolved, msgtype, rihs01, profiles) in self._topics.items():
+                if msgtype not in schemas:
+                    schemas[msgtype] = self._stream.add_schema(msgtype, "ros2msg", _msgdef(msgtype))
+                self._channels[topic] = self._stream.add_channel(
+                    resolved,
+                    schemas[msgtype],
+                    "cdr",
+                    {
+                        "offered_qos_profiles": yaml.safe_dump(
+                            _qos_dicts(profiles), default_flow_style=False, sort_keys=False
+                        ).strip(),
+                        "topic_type_hash": rihs01,
+                    },
+                )
+            self._write_metadata({**self.custom_data, KEY_CLOSED_BY: OPEN}, atomic=False)
+        except OSError as exc:
+            self._abort_creation()
+            raise BagError(f"{self.path}: cannot create the bag ({_os_error(exc)})") from None
+        self.counts: dict[str, int] = dict.fromkeys(self._channels, 0)
+
+    def _abort_creation(self) -> None:
+        # A bag that could not even be started holds nothing: leave no trace of it.
+        with contextlib.suppress(AttributeError):
+            self._stream.abort()
+        for f in (self._storage, self.path / "metadata.yaml"):
+            with contextlib.suppress(OSError):
+                f.unlink()
+        with contextlib.suppress(OSError):
+            self.path.rmdir()
 
     @property
     def topics(self) -> tuple[str, ...]:
         """The recorded protocol topics."""
-        return tuple(self._connections)
+        return tuple(self._channels)
 
     def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
-        """Append one serialized message of ``topic`` at bag time ``timestamp_ns``."""
-        self._writer.write(self._connections[topic], timestamp_ns, data)
+        """Append one serialized message of ``topic`` at bag time ``timestamp_ns``.
+
+        Raises
+        ------
+        BagError
+            If the storage cannot be written (a full disk): the bag is then closed as it
+            is, marked open (incomplete), and takes no more messages.
+        """
+        if self.closed:
+            raise BagError(f"{self.path}: the bag is closed")
+        try:
+            self._stream.write(
+                self._channels[topic], timestamp_ns, cdr.exact(data, self._topics[topic][1])
+            )
+        except OSError as exc:
+            self._stream.abort()
+            self.closed = True
+            raise BagError(
+                f"{self.path}: cannot write the bag ({_os_error(exc)}); it is left as it "
+                "is, marked incomplete"
+            ) from None
         self.counts[topic] += 1
 
     def close(self, custom_data: Mapping[str, str] | None = None) -> None:
-        """Write the summary and ``metadata.yaml`` (adding ``custom_data``) and close."""
+        """Write the summary and ``metadata.yaml`` (adding ``custom_data``) and close.
+
+        Raises
+        ------
+        BagError
+            If the storage or the metadata cannot be written (a full disk): the bag stays
+            marked open (incomplete) and no temporary file is left.
+        """
         if self.closed:
             return
-        for key, value in (custom_data or {}).items():
-            self._writer.set_custom_data(key, value)
-        self._writer.close()
         self.closed = True
+        self.custom_data.update(custom_data or {})
+        try:
+            start, end = self._stream.time_range
+            info = self._info(start, end)
+            digest = self._stream.close(
+                {"serialized_metadata": yaml.safe_dump(info, sort_keys=False)}
+            )
+            self.custom_data[KEY_SHA256] = digest
+            self._write_metadata(self.custom_data, atomic=True, start=start, end=end)
+        except OSError as exc:
+            self._stream.abort()
+            raise BagError(
+                f"{self.path}: cannot finish the bag ({_os_error(exc)}); it is left as it "
+                "is, marked incomplete"
+            ) from None
+
+    def _info(
+        self, start: int, end: int, custom: Mapping[str, str] | None = None
+    ) -> dict[str, Any]:
+        """``rosbag2_bagfile_information`` as rosbag2 (Jazzy, version 9) writes it."""
+        counts = self._stream.counts
+        total = sum(counts.values())
+        duration = end - start
+        return {
+            "version": 9,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": total,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": resolved,
+                        "type": msgtype,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": _qos_dicts(profiles),
+                        "type_description_hash": rihs01,
+                    },
+                    "message_count": counts.get(self._channels.get(topic, -1), 0),
+                }
+                for topic, (resolved, msgtype, rihs01, profiles) in self._topics.items()
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [self._storage.name],
+            "files": [
+                {
+                    "path": self._storage.name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": total,
+                }
+            ],
+            "custom_data": dict(self.custom_data if custom is None else custom),
+            "ros_distro": ROS_DISTRO,
+        }
+
+    def _write_metadata(
+        self, custom: Mapping[str, str], *, atomic: bool, start: int = 0, end: int = 0
+    ) -> None:
+        text = yaml.safe_dump(
+            {"rosbag2_bagfile_information": self._info(start, end, custom)}, sort_keys=False
+        )
+        meta = self.path / "metadata.yaml"
+        if not atomic:
+            meta.write_text(text)
+            return
+        tmp = self.path / ".metadata.yaml.tmp"
+        try:
+            with tmp.open("w") as f:
+                f.write(text)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, meta)
+        except OSError:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            raise
+
+
+#: The ROS distribution a bag's metadata names (that of the message definitions).
+ROS_DISTRO = "jazzy"
+#: Custom data value of ``hilc.closed_by`` while a bag is being written.
+OPEN = "open"
+_LIBRARY = "hilc_ros"
+
+
+def _os_error(exc: OSError) -> str:
+    if exc.errno == errno.ENOSPC:
+        return "the disk is full"
+    return exc.strerror or str(exc)
+
+
+def _msgdef(msgtype: str) -> str:
+    text, _md5 = _typestore().generate_msgdef(msgtype, ros_version=2)
+    return str(text)
+
+
+def _rihs01(msgtype: str) -> str:
+    return str(_typestore().hash_rihs01(msgtype))
+
+
+def _qos_dicts(profiles: Sequence[Qos]) -> list[dict[str, Any]]:
+    """Offered QoS profiles as rosbag2's metadata version 9 writes them."""
+
+    def time(t: Any) -> dict[str, int]:
+        return {"sec": int(t.sec), "nsec": int(t.nsec)}
+
+    return [
+        {
+            "history": q.history.name.lower(),
+            "depth": int(q.depth),
+            "reliability": q.reliability.name.lower(),
+            "durability": q.durability.name.lower(),
+            "deadline": time(q.deadline),
+            "lifespan": time(q.lifespan),
+            "liveliness": q.liveliness.name.lower(),
+            "liveliness_lease_duration": time(q.liveliness_lease_duration),
+            "avoid_ros_namespace_conventions": bool(q.avoid_ros_namespace_conventions),
+        }
+        for q in profiles
+    ]
 
 
 # ----------------------------------------------------------------------------- messages
@@ -302,6 +487,8 @@ def write_trial(
 
 
 __all__ = [
+    "OPEN",
+    "ROS_DISTRO",
     "TrialBagWriter",
     "encoder_cdr",
     "feedforward_cdr",

@@ -9,6 +9,7 @@ These helpers build and parse the messages' serialized form directly:
 * :class:`JointStateTemplate`: a message serialized once by
   rclpy with sentinel values, whose stamp and arrays are then patched in place;
 * :func:`parse_float64_multiarray` / :func:`serialize_float64_multiarray`;
+* :func:`exact`: a message's CDR without the bytes rclpy appends after it (bags);
 * :func:`parse_joint_state` (stamp and positions) and :func:`parse_joint_state_named`
   (with the joint names); :func:`joint_state_stamp_ns` (the stamp alone, for a
   recorder).
@@ -260,6 +261,73 @@ def joint_state_stamp_ns(raw: bytes | memoryview) -> int:
     return stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
 
 
+def _sequence_end(data: bytes, e: str, o: int, size: int) -> int:
+    """The offset after a CDR sequence of ``size``-byte primitives starting at ``o``."""
+    o = _align(o, 4)
+    (count,) = struct.unpack_from(e + "I", data, o)
+    o += 4
+    if count:
+        o = _align(o, size) + size * count
+    return o
+
+
+def _strings_end(data: bytes, e: str, o: int, count: int) -> int:
+    for _ in range(count):
+        o = _align(o, 4)
+        (length,) = struct.unpack_from(e + "I", data, o)
+        o += 4 + length
+    return o
+
+
+def _joint_state_end(data: bytes, e: str) -> int:
+    o = _strings_end(data, e, 12, 1)  # header.stamp, header.frame_id
+    o = _align(o, 4)
+    (n_names,) = struct.unpack_from(e + "I", data, o)
+    o = _strings_end(data, e, o + 4, n_names)
+    for _ in range(3):  # position, velocity, effort
+        o = _sequence_end(data, e, o, 8)
+    return o
+
+
+def _float64_multiarray_end(data: bytes, e: str) -> int:
+    (ndim,) = struct.unpack_from(e + "I", data, 4)
+    o = 8
+    for _ in range(ndim):
+        o = _strings_end(data, e, o, 1)
+        o = _align(o, 4) + 8  # size, stride
+    o = _align(o, 4) + 4  # data_offset
+    return _sequence_end(data, e, o, 8)
+
+
+#: The end of the CDR of each message type the recorder writes, from its start.
+_ENDS: dict[str, Callable[[bytes, str], int]] = {
+    "sensor_msgs/msg/JointState": _joint_state_end,
+    "std_msgs/msg/Float64MultiArray": _float64_multiarray_end,
+    "std_msgs/msg/UInt32": lambda data, e: 8,
+    "std_msgs/msg/String": lambda data, e: _strings_end(data, e, 4, 1),
+}
+
+
+def exact(data: bytes | memoryview, msgtype: str) -> bytes | memoryview:
+    """The CDR of a message without the bytes rclpy appends after it.
+
+    rclpy's ``serialize_message`` (and so what a subscription with ``raw=True`` receives
+    from an rclpy publisher) can end a JointState with bytes beyond its CDR (8 after a
+    60-byte message); rosbags' typestore refuses such a message ("CDR message size
+    mismatch"), mcap_ros2 and rclpy ignore them. This cuts the message at the end of its
+    last field. Types it does not know, and bytes it cannot walk, are returned unchanged.
+    """
+    end_of = _ENDS.get(msgtype)
+    if end_of is None or len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
+        return data
+    raw = bytes(data)
+    try:
+        end = end_of(raw, "<" if raw[1] == 1 else ">")
+    except struct.error:
+        return data
+    return data[:end] if end < len(raw) else data
+
+
 #: rclpy's (pybind11's) words for a conversion into Python objects that failed.
 _CONVERSION_FAILURES = ("Unable to convert", "Unable to cast")
 
@@ -332,6 +400,7 @@ def usable(warn: Callable[[str], object] | None = None) -> bool:
 __all__ = [
     "JointStateTemplate",
     "deserialize",
+    "exact",
     "joint_state_stamp_ns",
     "parse_float64_multiarray",
     "parse_joint_state",

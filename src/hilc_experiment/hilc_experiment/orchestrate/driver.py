@@ -40,6 +40,10 @@ RETRY_PERIOD_S = 0.05
 #: before a reader was matched is lost to it (joint_sim and the recorder also refuse to
 #: start until their own endpoints are matched; this covers the writers they cannot see).
 SETTLE_S = 1.0
+#: What the recorder logs when a bag cannot be written (hilc_ros.recorder.node).
+RECORDER_FAILED = "cannot record trial"
+#: Refusals that waiting cannot cure: the call fails at once.
+NOT_RETRIED = ("the disk is full",)
 #: The lifecycle state a node must reach before a trial (lifecycle_msgs/State).
 ACTIVE = "active"
 
@@ -273,6 +277,8 @@ class Orchestrator:
             if response is not None and response.success:
                 return str(response.message)
             why = "no response" if response is None else response.message
+            if any(cause in why for cause in NOT_RETRIED):
+                raise RunError(f"{service} refused: {why}")
             if time.monotonic() > deadline:
                 raise RunError(f"{service} refused for {self.timeout_s:g} s; last: {why}")
             self.spin_for(RETRY_PERIOD_S, f"retrying {service} ({why})")
@@ -360,6 +366,8 @@ class Orchestrator:
         done_before = len(self.trial_done)
         learner = self.processes.get(names.LEARNER)
         offset = 0 if learner is None else learner.log_size()
+        recorder = self.processes.get(names.RECORDER)
+        recorder_offset = 0 if recorder is None else recorder.log_size()
         self.call(names.RESET)
         recording = self.call(names.RECORD_START)
         # The recorder names the trial it records (that of the arrays it holds): another
@@ -381,7 +389,17 @@ class Orchestrator:
                 )
             return len(self.recorded) > before
 
-        self.spin_until(recorded, f"waiting for the bag of trial {trial_id}", log="recorder")
+        def recorded_or_failed() -> bool:
+            if recorder is not None:
+                # hilc_ros.recorder.node logs this when the bag cannot be written.
+                line = recorder.find_in_log(RECORDER_FAILED, recorder_offset)
+                if line is not None:
+                    raise RunError(f"the recorder could not record trial {trial_id}: {line}")
+            return recorded()
+
+        self.spin_until(
+            recorded_or_failed, f"waiting for the bag of trial {trial_id}", log="recorder"
+        )
         bag = self.recorded[-1]
         if learner is None:
             if await_next:
@@ -426,12 +444,29 @@ class Orchestrator:
 
 
 def write_summary(path: Path, data: Mapping[str, Any]) -> None:
-    """Write a JSON summary atomically (a reader never sees half a file)."""
+    """Write a JSON summary atomically (a reader never sees half a file).
+
+    Raises
+    ------
+    RunError
+        If it cannot be written (a full disk): the old file stays, no temporary file is
+        left.
+    """
+    import errno
     import json
 
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    try:
+        with tmp.open("w") as f:
+            f.write(json.dumps(data, indent=2) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        why = "the disk is full" if exc.errno == errno.ENOSPC else exc.strerror or str(exc)
+        raise RunError(f"cannot write {path}: {why}") from None
 
 
 __all__ = [

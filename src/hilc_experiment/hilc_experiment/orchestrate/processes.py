@@ -4,10 +4,17 @@ A node's executable is where ``ros2 run`` finds it: ``<prefix>/lib/<package>/<na
 the package's prefix in the ament index (``AMENT_PREFIX_PATH``: a colcon workspace). Where
 there is no index (a development virtual environment, whose pip-installed console scripts
 live in its ``bin/``), the console script next to the running interpreter is used.
+
+A node must not outlive its orchestrator (a node left running would meet the next run on
+the same domain, and a learner would go on learning): each child asks the kernel for
+SIGTERM when its parent dies (``PR_SET_PDEATHSIG``, set between fork and exec), and the
+node itself checks that its parent is still the orchestrator named in
+``HILC_PARENT_PID`` (:func:`hilc_ros.framework.executor.orphaned`).
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
@@ -16,6 +23,7 @@ import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from hilc_ros.framework.executor import PARENT_ENV
 from hilc_ros.protocol import names
 
 #: The package of each node's executable.
@@ -28,6 +36,22 @@ PACKAGES = {
 #: Grace periods of the shutdown: after SIGINT, then after SIGTERM [s].
 STOP_GRACE_S = (10.0, 3.0)
 _LOG_TAIL_LINES = 15
+
+
+#: prctl(2) option: the signal the calling process gets when its parent dies.
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent: int) -> None:
+    """In the child, before exec: SIGTERM when the parent dies (Linux; elsewhere the
+    node's own parent check remains)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
 
 
 class RunError(RuntimeError):
@@ -114,6 +138,8 @@ class NodeProcess:
         """Start the process (its own session: Ctrl-C reaches the orchestrator only, which
         then stops the nodes in order)."""
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        parent = os.getpid()
+        env = {**self.env, PARENT_ENV: str(parent)}
         with self.log_path.open("ab") as log:
             stamp = time.strftime("%Y-%m-%d %H:%M:%S")
             log.write(f"--- {stamp} run_trials: {' '.join(self.argv)}\n".encode())
@@ -123,8 +149,9 @@ class NodeProcess:
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=subprocess.STDOUT,
-                env=self.env,
+                env=env,
                 start_new_session=True,
+                preexec_fn=lambda: _die_with_parent(parent),
             )
 
     @property

@@ -14,11 +14,22 @@ A run directory holds::
     learner/         the learner's persisted state and metrics.jsonl (its state_dir)
     logs/            <node>.log: stdout and stderr of each node; ros/: rcl's log files
     metrics.json     the per-trial metrics as a list, plus setting, config, wall time
+    set_aside/       bags a resumed run moved out of the way (never deleted)
+
+An interrupted run (a node or run_trials itself killed, a full disk, a timeout) is
+continued with ``run_trials --resume DIR`` (:func:`resume_run`): the learner continues from
+its persisted state, every bag of a trial it has not learned from (a partial bag, or a
+complete one whose update was lost) is moved to ``set_aside/``, and the run goes on from
+the learner's next trial. In lockstep the result is bit-identical to an uninterrupted run
+(without encoder noise: a restarted joint_sim starts its noise sequence again).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -29,7 +40,7 @@ from typing import Any
 from hilc_core.config import ConfigError
 from hilc_core.ilc import parse_setting
 from hilc_core.metrics import TrialMetrics
-from hilc_ros.learner.state import DEFAULT_METRICS_FILE, read_metrics
+from hilc_ros.learner.state import DEFAULT_METRICS_FILE, config_hash, load_state, read_metrics
 from hilc_ros.protocol import configure_ros_network, names
 
 from ..config import HilcConfig, default_config_path
@@ -184,15 +195,22 @@ def _summary_json(
     trials: Sequence[TrialReport],
     wall_time_s: float,
     error: str | None,
+    namespace: str = "/",
+    resumed: Sequence[int] = (),
+    running: bool = False,
 ) -> dict[str, Any]:
+    complete = error is None and len(trials) == iterations + 1
     return {
+        "status": "running" if running else "complete" if complete else "failed",
         "setting": setting,
         "setting_name": parse_setting(setting).name,
         "config": str(config),
         "mode": mode,
+        "namespace": namespace,
         "iterations": iterations,
-        "complete": error is None and len(trials) == iterations + 1,
+        "complete": complete,
         "error": error,
+        "resumed_at": list(resumed),
         "wall_time_s": wall_time_s,
         "trials": [{**t.metrics.to_dict(), "elapsed_s": t.elapsed_s, "bag": t.bag} for t in trials],
     }
@@ -203,10 +221,60 @@ def _prepare_run_dir(run_dir: Path) -> None:
         path = run_dir / sub
         if path.exists() and (path.is_file() or any(path.iterdir())):
             raise ConfigError(
-                f"{run_dir}: already holds {what} ({path}); choose a new run directory"
+                f"{run_dir}: already holds {what} ({path}); choose a new run directory, or "
+                f"continue it with --resume {run_dir}"
             )
     for sub in ("bags", "learner", "logs"):
         (run_dir / sub).mkdir(parents=True, exist_ok=True)
+
+
+def set_aside(run_dir: Path, bag: Path) -> Path:
+    """Move a bag to ``run_dir/set_aside/`` under a name no other takes; the new path."""
+    target_dir = run_dir / "set_aside"
+    target_dir.mkdir(exist_ok=True)
+    n = 0
+    while (target := target_dir / f"{bag.name}.{n}").exists():
+        n += 1
+    os.replace(bag, target)
+    return target
+
+
+def _learned_until(run_config: HilcConfig, state_dir: Path) -> int:
+    """The learner's next trial from its persisted state (0 without one)."""
+    ilc = run_config.learner.ilc
+    persisted = load_state(state_dir, config_hash(run_config.common, ilc))
+    return 0 if persisted is None else persisted.state.next_trial_id
+
+
+def _prepare_resume(run_dir: Path, next_trial: int) -> list[Path]:
+    """Set aside every bag of a trial the learner has not learned from; what was moved."""
+    moved = []
+    for bag in sorted((run_dir / "bags").glob("trial_*")):
+        try:
+            trial = int(bag.name.removeprefix("trial_"))
+        except ValueError:
+            continue
+        if trial >= next_trial:
+            moved.append(set_aside(run_dir, bag))
+    for sub in ("bags", "learner", "logs"):
+        (run_dir / sub).mkdir(parents=True, exist_ok=True)
+    return moved
+
+
+def _previous_reports(run_dir: Path, metrics_jsonl: Path, next_trial: int) -> list[TrialReport]:
+    """The trials an interrupted run finished (the learner's metrics), in order."""
+    elapsed: dict[int, float] = {}
+    with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        for t in json.loads((run_dir / "metrics.json").read_text())["trials"]:
+            elapsed[int(t["trial_id"])] = float(t["elapsed_s"])
+    last = {m.trial_id: m for m in read_metrics(metrics_jsonl)}
+    missing = [i for i in range(next_trial) if i not in last]
+    if missing:
+        raise ConfigError(
+            f"{metrics_jsonl}: no metrics of trial(s) {missing} although the learner's state "
+            f"is at trial {next_trial}; the run directory is not one run_trials wrote"
+        )
+    return [TrialReport(i, last[i], elapsed.get(i, 0.0), last[i].source) for i in range(next_trial)]
 
 
 def run_trials(
@@ -220,6 +288,7 @@ def run_trials(
     timeout_s: float = DEFAULT_TIMEOUT_S,
     after_trial: Callable[[int, Orchestrator], None] | None = None,
     namespace: str = "/",
+    resume: bool = False,
 ) -> RunSummary:
     """Run trial 0 and ``iterations`` learning iterations through the node graph.
 
@@ -246,6 +315,9 @@ def run_trials(
         restart a node between trials).
     namespace
         The graph's namespace (``/``, or e.g. ``/rig1`` for one of several rigs).
+    resume
+        Continue the interrupted run in ``run_dir`` (see the module docstring) instead of
+        refusing a directory that holds one; ``config`` must be the one it started with.
 
     Returns
     -------
@@ -265,23 +337,43 @@ def run_trials(
     if iterations < 0:
         raise ConfigError(f"iterations: expected an integer >= 0, got {iterations}")
     key = parse_setting(setting).key
-    _prepare_run_dir(run_dir)
     run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
+    metrics_jsonl = run_dir / "learner" / DEFAULT_METRICS_FILE
+    summary_path = run_dir / "metrics.json"
+    first = 0
+    trials: list[TrialReport] = []
+    if resume:
+        if not (run_dir / "params.yaml").is_file():
+            raise ConfigError(f"--resume {run_dir}: not a run directory (no params.yaml)")
+        first = _learned_until(run_config, run_dir / "learner")
+        trials = _previous_reports(run_dir, metrics_jsonl, min(first, iterations + 1))
+        _prepare_resume(run_dir, first)
+    else:
+        _prepare_run_dir(run_dir)
     params_file = run_config.write(
         run_dir / "params.yaml", f"effective parameters of this run (from {config})"
     )
-    metrics_jsonl = run_dir / "learner" / DEFAULT_METRICS_FILE
-    summary_path = run_dir / "metrics.json"
-    trials: list[TrialReport] = []
     started = time.monotonic()
     error: str | None = None
     exit_codes: dict[str, int] = {}
+    resumed = [first] if resume else []
+
+    def summary(error: str | None, running: bool = False) -> dict[str, Any]:
+        return _summary_json(
+            config, key, mode, iterations, trials, time.monotonic() - started, error,
+            namespace, resumed, running,
+        )  # fmt: skip
+
+    # Written first, so that a run killed before its first trial can be resumed too.
+    write_summary(summary_path, summary(None, running=first <= iterations))
+    if first > iterations:
+        return _run_summary(run_dir, config, params_file, key, mode, iterations, trials, 0.0, {})
     orchestrator = Orchestrator(
         run_dir, timeout_s, n_samples=run_config.common.n_samples, namespace=namespace
     )
     try:
         with orchestrator:
-            for i in range(iterations + 1):
+            for i in range(first, iterations + 1):
                 bag = orchestrator.run_trial(i)
                 found = [m for m in read_metrics(metrics_jsonl) if m.trial_id == i]
                 if not found:
@@ -292,12 +384,7 @@ def run_trials(
                 trials.append(report)
                 if progress is not None:
                     progress(report)
-                write_summary(
-                    summary_path,
-                    _summary_json(
-                        config, key, mode, iterations, trials, time.monotonic() - started, None
-                    ),
-                )
+                write_summary(summary_path, summary(None, running=True))
                 if after_trial is not None:
                     after_trial(i, orchestrator)
             stopped = orchestrator.close()
@@ -314,10 +401,37 @@ def run_trials(
         error = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
         raise
     finally:
-        write_summary(
-            summary_path,
-            _summary_json(config, key, mode, iterations, trials, time.monotonic() - started, error),
-        )
+        try:
+            write_summary(summary_path, summary(error))
+        except RunError as exc:
+            if error is None:
+                raise
+            # The run's own error is the cause; the summary's is its consequence.
+            print(f"run_trials: {exc}", file=sys.stderr)
+    return _run_summary(
+        run_dir,
+        config,
+        params_file,
+        key,
+        mode,
+        iterations,
+        trials,
+        time.monotonic() - started,
+        exit_codes,
+    )
+
+
+def _run_summary(
+    run_dir: Path,
+    config: Path,
+    params_file: Path,
+    key: str,
+    mode: str,
+    iterations: int,
+    trials: Sequence[TrialReport],
+    wall_time_s: float,
+    exit_codes: dict[str, int],
+) -> RunSummary:
     return RunSummary(
         run_dir=run_dir,
         config=config,
@@ -328,9 +442,57 @@ def run_trials(
         trials=tuple(trials),
         bags=tuple(Path(t.bag) for t in trials),
         state_dir=run_dir / "learner",
-        metrics_file=summary_path,
-        wall_time_s=time.monotonic() - started,
+        metrics_file=run_dir / "metrics.json",
+        wall_time_s=wall_time_s,
         exit_codes=exit_codes,
+    )
+
+
+def resume_run(
+    run_dir: Path,
+    progress: Callable[[TrialReport], None] | None = None,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    iterations: int | None = None,
+) -> RunSummary:
+    """Continue the interrupted run in ``run_dir`` (its ``metrics.json`` says what it was).
+
+    Parameters
+    ----------
+    run_dir
+        The run directory.
+    progress, timeout_s
+        As for :func:`run_trials`.
+    iterations
+        Learning iterations (default: the interrupted run's).
+
+    Raises
+    ------
+    ConfigError
+        If ``run_dir`` is not a run directory, or its learner state cannot be used.
+    RunError
+        As :func:`run_trials`.
+    """
+    run_dir = Path(run_dir).resolve()
+    try:
+        meta = json.loads((run_dir / "metrics.json").read_text())
+        setting, mode = str(meta["setting"]), str(meta["mode"])
+        total = int(meta["iterations"]) if iterations is None else iterations
+        namespace = str(meta.get("namespace", "/"))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(
+            f"--resume {run_dir}: cannot read what the run was from its metrics.json ({exc})"
+        ) from None
+    # The run's effective file: the nodes and the learner's state were made with it.
+    return run_trials(
+        run_dir / "params.yaml",
+        setting,
+        total,
+        run_dir,
+        mode=mode,
+        progress=progress,
+        timeout_s=timeout_s,
+        namespace=namespace,
+        resume=True,
     )
 
 
@@ -361,8 +523,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--config", type=Path, default=None, help="parameter file (default: the installed one)"
     )
     parser.add_argument("--setting", default="refilc_l+trqilc_l", help="ILC setting")
-    parser.add_argument("--iterations", type=int, default=10, help="learning iterations")
-    parser.add_argument("--run-dir", type=Path, required=True, help="a new run directory")
+    parser.add_argument(
+        "--iterations",
+        type=int,
+        default=None,
+        help="learning iterations (default 10, or the resumed run's)",
+    )
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--run-dir", type=Path, help="a new run directory")
+    where.add_argument(
+        "--resume",
+        type=Path,
+        metavar="DIR",
+        help="continue the interrupted run in DIR (its setting, mode and parameters; "
+        "partial bags are moved to DIR/set_aside/ and their trials run again)",
+    )
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument(
         "--rt-priority",
@@ -382,22 +557,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     configure_ros_network()
     try:
-        summary = run_trials(
-            args.config or default_config_path(),
-            args.setting,
-            args.iterations,
-            args.run_dir,
-            mode=args.mode,
-            overrides=_priority_overrides(args.rt_priority),
-            progress=lambda report: print(report, flush=True),
-            timeout_s=args.timeout,
-            namespace=args.namespace,
-        )
+        if args.resume is not None:
+            summary = resume_run(
+                args.resume,
+                progress=lambda report: print(report, flush=True),
+                timeout_s=args.timeout,
+                iterations=args.iterations,
+            )
+        else:
+            summary = run_trials(
+                args.config or default_config_path(),
+                args.setting,
+                10 if args.iterations is None else args.iterations,
+                args.run_dir,
+                mode=args.mode,
+                overrides=_priority_overrides(args.rt_priority),
+                progress=lambda report: print(report, flush=True),
+                timeout_s=args.timeout,
+                namespace=args.namespace,
+            )
     except ConfigError as exc:
         print(f"run_trials: invalid configuration: {exc}", file=sys.stderr)
         return 2
     except RunError as exc:
-        print(f"run_trials: {exc}", file=sys.stderr)
+        where = args.resume or args.run_dir
+        print(f"run_trials: {exc}\n(continue with: run_trials --resume {where})", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("run_trials: interrupted; nodes stopped", file=sys.stderr)

@@ -113,6 +113,7 @@ class TrialBagWriter:
         self._channels: dict[str, int] = {}
         self.closed = False
         try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
             self.path.mkdir()
         except OSError as exc:
             raise BagError(f"{self.path}: cannot create the bag ({exc})") from None

@@ -2,16 +2,27 @@
 
 from __future__ import annotations
 
+import os
 import threading
+import time
+import traceback
 from collections.abc import Callable
 from typing import Any
 
 from rclpy.context import Context
-from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental.events_executor import EventsExecutor
 
 #: How long one spin waits for work before checking for shutdown [s].
 SPIN_TIMEOUT_S = 0.1
+#: The environment variable through which an orchestrator names itself to its nodes: a
+#: node whose parent process is no longer that one stops (see :func:`orphaned`).
+PARENT_ENV = "HILC_PARENT_PID"
+#: How often the parent is checked [s].
+PARENT_CHECK_S = 0.5
+#: Failed callbacks logged with their traceback; after that, one line per this many.
+FAILURES_LOGGED = 5
+FAILURES_EVERY = 100
 
 
 def make_executor(hot_path: bool, context: Context | None = None) -> Executor:
@@ -27,36 +38,89 @@ def make_executor(hot_path: bool, context: Context | None = None) -> Executor:
     return SingleThreadedExecutor(context=context)
 
 
+def orphaned() -> bool:
+    """Whether the orchestrator that started this process (``HILC_PARENT_PID``) is gone.
+
+    A child whose parent dies is re-parented (to init or a subreaper), so its parent id
+    changes; this complements ``PR_SET_PDEATHSIG``, which the orchestrator sets in the
+    child, for the instant between the fork and the node's start, and for platforms or
+    wrappers (``ros2 run``) that lose it.
+    """
+    expected = os.environ.get(PARENT_ENV)
+    return bool(expected) and str(os.getppid()) != expected
+
+
+class CallbackFailures:
+    """Counts the callbacks that raised, and logs them without flooding the log."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def report(self, node: Any, exc: BaseException) -> None:
+        self.count += 1
+        if self.count <= FAILURES_LOGGED:
+            node.get_logger().error(
+                f"a callback failed ({type(exc).__name__}: {exc}); the node goes on "
+                f"(failure {self.count}):\n{traceback.format_exc()}"
+            )
+        elif self.count % FAILURES_EVERY == 0:
+            node.get_logger().error(
+                f"{self.count} callbacks failed so far; last: {type(exc).__name__}: {exc}"
+            )
+
+
 def spin(
     node: Any,
     executor: Executor,
     stop: threading.Event | None = None,
     after: Callable[[], object] | None = None,
 ) -> None:
-    """Spin ``node`` until its context shuts down (or ``stop`` is set).
+    """Spin ``node`` until its context shuts down (or ``stop`` is set, or the
+    orchestrator that started it is gone).
 
     The EventsExecutor's ``spin()`` does not deliver messages from other processes in
     this rclpy (7.1, pip wheels), and waits busily (it never sleeps), while ``spin_once``
     with a timeout does neither, hence the loop. ``after`` runs in this thread after every
     ``spin_once`` (a node's real-time trial runs there, outside any callback).
+
+    A callback that raises does not end the node: one bad message (or rclpy failing to
+    convert one, "Unable to convert ...", seen under heavy load) costs that message,
+    which is logged and counted (``node.callback_failures``); ending the node would cost
+    the trial and everything in flight.
     """
+    failures = CallbackFailures()
+    node.callback_failures = failures
+    next_parent_check = time.monotonic() + PARENT_CHECK_S
     executor.add_node(node)
     try:
         while node.context.ok() and not (stop is not None and stop.is_set()):
             try:
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
-            except RuntimeError as exc:
-                # Seen under heavy load: the (experimental) EventsExecutor fails to hand
-                # one callback's argument to Python. Losing that one dispatch is
-                # recoverable (a timer ticks again; a lost lockstep answer ends the trial
-                # by the simulator's timeout, which is reported); ending the node is not.
-                if not str(exc).startswith("Unable to convert call argument"):
+            except ExternalShutdownException:
+                raise
+            except Exception as exc:
+                if not node.context.ok():
                     raise
-                node.get_logger().error(f"executor dropped one callback: {exc}")
+                failures.report(node, exc)
             if after is not None:
                 after()
+            now = time.monotonic()
+            if now >= next_parent_check:
+                next_parent_check = now + PARENT_CHECK_S
+                if orphaned():
+                    node.get_logger().error(
+                        f"the orchestrator (pid {os.environ.get(PARENT_ENV)}) is gone; stopping"
+                    )
+                    break
     finally:
         executor.remove_node(node)
 
 
-__all__ = ["SPIN_TIMEOUT_S", "make_executor", "spin"]
+__all__ = [
+    "PARENT_ENV",
+    "SPIN_TIMEOUT_S",
+    "CallbackFailures",
+    "make_executor",
+    "orphaned",
+    "spin",
+]

@@ -4,7 +4,14 @@
 of the latest valid ``learner/next_trial`` (latched, validated as the controller does)
 and writes that message once, at t = 0. Then it records the per-sample topics, the
 commands and ``joint_sim/trial_done`` as the CDR bytes that arrive (subscriptions with
-``raw=True``: exact, and no decoding cost; stamps and labels are read from the bytes).
+``raw=True``: no conversion into Python messages, which is where rclpy's "Unable to
+convert" failures happen, and no decoding cost; stamps and labels are read from the
+bytes by :mod:`hilc_ros.protocol.cdr`, and the bag stores exact CDR).
+
+A bag that cannot be written (a full disk) is left as it is, marked incomplete, and not
+announced; the error line (``cannot record trial <id>: ...``) names the cause, and the
+node goes on. A failing callback does not end the node
+(:func:`hilc_ros.framework.executor.spin`).
 
 The bag closes when ``trial_done`` has arrived and every sample of the plant's
 per-sample topics is in (the encoders and, when recorded, the ground truth) and the
@@ -44,6 +51,9 @@ from ..protocol.qos import bag_profile, offered_profile, topic_profile
 from ..protocol.stamps import dt_ns
 from .config import RecorderParams
 
+#: The start of the error line logged when a bag cannot be written (the orchestrator
+#: watches for it: hilc_experiment.orchestrate.driver.RECORDER_FAILED).
+RECORD_FAILED = "cannot record trial"
 #: How often the completion deadline is checked [s].
 TIMEOUT_CHECK_PERIOD = 0.05
 
@@ -248,9 +258,12 @@ class RecorderNode(HilcNode):
                 qos=qos,
             )
         except bag.BagError as exc:
+            self.log.error(f"{RECORD_FAILED} {ff.trial_id}: {exc}")
             return False, f"refused: {exc}"
-        writer.write(names.NEXT_TRIAL, 0, raw)
-        self._bag = _OpenBag(writer, ff.trial_id, self.n_samples, self.sample_topics)
+        b = _OpenBag(writer, ff.trial_id, self.n_samples, self.sample_topics)
+        self._bag = b
+        if not self._write(b, names.NEXT_TRIAL, 0, raw):
+            return False, f"refused: cannot write {path}"
         self.log.info(f"recording trial {ff.trial_id} to {path}")
         return True, f"recording trial {ff.trial_id} to {path}"
 
@@ -282,7 +295,8 @@ class RecorderNode(HilcNode):
                 self.dropped += 1
                 return
             stamp = cdr.joint_state_stamp_ns(raw)
-            b.writer.write(topic, stamp, raw)
+            if not self._write(b, topic, stamp, raw):
+                return
             if topic == names.MOTOR_ENCODER:
                 b.last_motor_ns = stamp
             if topic in b.seen:
@@ -309,9 +323,10 @@ class RecorderNode(HilcNode):
         k = labels.value(label, labels.SAMPLE)
         # A command that answers no sample (the watchdog's) gets the time of the latest
         # motor sample, when it was commanded.
-        b.writer.write(
-            names.TORQUE_COMMAND, b.last_motor_ns if k is None else k * self.period_ns, raw
-        )
+        if not self._write(
+            b, names.TORQUE_COMMAND, b.last_motor_ns if k is None else k * self.period_ns, raw
+        ):
+            return
         if k is not None:
             b.mark(names.TORQUE_COMMAND, k)
             self._check(b)
@@ -326,7 +341,8 @@ class RecorderNode(HilcNode):
         except MessageError as exc:
             self.log.error(f"{names.TRIAL_DONE}: {exc}; ignored")
             return
-        b.writer.write(names.TRIAL_DONE, bag.trial_done_stamp_ns(n, self.period_ns), raw)
+        if not self._write(b, names.TRIAL_DONE, bag.trial_done_stamp_ns(n, self.period_ns), raw):
+            return
         if b.done is not None:
             self.log.warning(f"trial {b.trial_id}: a second trial_done ({n}); recorded")
             return
@@ -341,6 +357,26 @@ class RecorderNode(HilcNode):
             self._close("timeout")
         else:
             b.deadline = time.monotonic() + self.params.completion_timeout
+
+    def _write(self, b: _OpenBag, topic: str, stamp: int, raw: bytes) -> bool:
+        """Write one message to the open bag; False (the bag given up) if it cannot be."""
+        try:
+            b.writer.write(topic, stamp, raw)
+        except bag.BagError as exc:
+            self._give_up(b, exc)
+            return False
+        return True
+
+    def _give_up(self, b: _OpenBag, exc: bag.BagError) -> None:
+        """A bag that cannot be written (a full disk): it stays as it is, marked open
+        (incomplete: the reader refuses it, a resumed run sets it aside), and is not
+        announced; the node goes on and records the next trial if it can."""
+        if self._bag is b:
+            self._bag = None
+        self.bags_incomplete += 1
+        self._last_incomplete = f"trial {b.trial_id}: {exc}"
+        self.log.error(f"{RECORD_FAILED} {b.trial_id}: {exc}")
+        self.diagnostics.publish()
 
     def _check(self, b: _OpenBag) -> bool:
         """Close the bag if it is complete; True if it was."""
@@ -362,8 +398,12 @@ class RecorderNode(HilcNode):
         assert b is not None
         self._bag = None
         missing = b.missing()
-        b.writer.close({bag.KEY_CLOSED_BY: reason, bag.KEY_MISSING: json.dumps(missing)})
         path = b.writer.path
+        try:
+            b.writer.close({bag.KEY_CLOSED_BY: reason, bag.KEY_MISSING: json.dumps(missing)})
+        except bag.BagError as exc:
+            self._give_up(b, exc)
+            return path
         counts = ", ".join(f"{t} {n}" for t, n in b.writer.counts.items())
         lost = {t: m for t, m in missing.items() if t != names.TORQUE_COMMAND}
         if missing and not lost:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.metadata
+import json
 import os
 import platform
 import sys
@@ -41,12 +42,14 @@ from hilc_core.models import perturbed, sign_corners
 from hilc_core.params import CommonParams, ModelParams
 from hilc_core.runner import run_setting
 from hilc_core.trajectory import plan
+from hilc_ros.bag import BagError
 from hilc_ros.protocol import configure_ros_network, names
 from joint_sim.params import SimParams
 from joint_sim.plant import JointSimulator
 
 from . import report
 from .config import HilcConfig, ModelErrorParams, default_config_path
+from .orchestrate import RunError
 from .report import Floor, SettingSeries
 
 
@@ -132,24 +135,43 @@ def _ros_run(
     timeout: float,
     say: Callable[[str], None],
     mode: str = "lockstep",
+    resume: bool = False,
 ) -> list[Path]:
     from .orchestrate import run_trials
 
     run_dir.mkdir(parents=True, exist_ok=True)
     path = config.write(run_dir / "case.yaml", "the configuration of this case and setting")
-    run_trials(
-        path,
-        setting,
-        iterations,
-        run_dir,
-        mode=mode,
-        progress=lambda line: say(f"    {line}"),
-        timeout_s=timeout,
-    )
+    resume = resume and (run_dir / "metrics.json").exists()
+    if resume and _finished(run_dir / "metrics.json", iterations):
+        say("    finished before; its bags are read again")
+    else:
+        run_trials(
+            path,
+            setting,
+            iterations,
+            run_dir,
+            mode=mode,
+            progress=lambda line: say(f"    {line}"),
+            timeout_s=timeout,
+            resume=resume,
+        )
     bags = sorted((run_dir / "bags").glob("trial_*"))
     if len(bags) != iterations + 1:
         raise RuntimeError(f"{run_dir}: expected {iterations + 1} trial bags, found {len(bags)}")
     return bags
+
+
+def _finished(metrics_json: Path, iterations: int) -> bool:
+    """Whether a setting's run_trials finished all its trials (its metrics.json says so)."""
+    try:
+        meta = json.loads(metrics_json.read_text())
+    except (OSError, ValueError):
+        return False
+    return (
+        isinstance(meta, dict)
+        and meta.get("complete") is True
+        and meta.get("iterations") == iterations
+    )
 
 
 def _read_bags(bags: Sequence[Path], common: CommonParams) -> list[Recorded]:
@@ -225,8 +247,14 @@ def run_experiment(
     workers: int = 2,
     mode: str = "lockstep",
     rt_priority: int = 0,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Run the experiment and write the report; returns results.json's content.
+
+    Each setting's results are written to ``results.json`` as soon as they are measured.
+    A setting (or the identification) that fails is null in ``results.json`` with its
+    reason under ``nulls`` (as is any number that came out NaN), and in the README; the
+    run goes on with the others. :func:`failures` lists what failed.
 
     Parameters
     ----------
@@ -246,6 +274,9 @@ def run_experiment(
         ``lockstep`` or ``realtime``.
     rt_priority
         Real time: SCHED_FIFO priority of joint_sim and the controller (0: ordinary).
+    resume
+        Continue the interrupted experiment in ``out``: finished settings are read from
+        their bags, interrupted ones resumed (``run_trials --resume``), the others run.
 
     Raises
     ------
@@ -255,6 +286,11 @@ def run_experiment(
     start = time.monotonic()
     if mode not in ("lockstep", "realtime"):
         raise ConfigError(f"--mode: expected lockstep or realtime, got {mode!r}")
+    out = Path(out)
+    if resume:
+        config, iterations, sweep, mode, rt_priority = _resumed_arguments(out)
+    else:
+        _save_arguments(out, config, iterations, sweep, mode, rt_priority)
     loaded = HilcConfig.load(config)
     if rt_priority:
         loaded = loaded.updated(
@@ -269,6 +305,7 @@ def run_experiment(
     floor = Floor(2 * np.pi / sim.encoders.load_counts_per_rev[0])
     out.mkdir(parents=True, exist_ok=True)
     runs = out / "runs"
+    nulls: dict[str, str] = {}
     results: dict[str, Any] = {
         "schema": "hilc.results/2",
         "config": {"path": str(config), "parameters": loaded.file.to_mapping()},
@@ -277,22 +314,35 @@ def run_experiment(
         "n_samples": common.n_samples,
         "quantization_floor": {"count": floor.count, "rms": floor.rms, "max": floor.max},
         "cases": {},
+        "nulls": nulls,
+        "complete": False,
     }
     all_series: dict[str, dict[str, SettingSeries]] = {}
     case_list = cases(sim, exp.model_error)
     if exp.identified:
         from .identify import identified_model
+        from .orchestrate import set_aside
 
         say("identification: the nominal model from joint_sim, through the node graph")
-        identification = identified_model(
-            loaded.updated({names.JOINT_SIM: {"mode": mode}, names.CONTROLLER: {"mode": mode}}),
-            out / "identification",
-            true=sim.plant,
-            timeout_s=exp.trial_timeout,
-            say=lambda line: say(f"  {line}"),
-        )
-        results["identification"] = identification.to_dict(sim.plant)
-        case_list.append(Case("identified", "identified nominal model", identification.model))
+        if resume and (out / "identification").exists():
+            # Deterministic in lockstep: recorded again, it gives the same model.
+            set_aside(out, out / "identification")
+        try:
+            identification = identified_model(
+                loaded.updated({names.JOINT_SIM: {"mode": mode}, names.CONTROLLER: {"mode": mode}}),
+                out / "identification",
+                true=sim.plant,
+                timeout_s=exp.trial_timeout,
+                say=lambda line: say(f"  {line}"),
+            )
+        except (RunError, BagError, ValueError, OSError) as exc:
+            # IdentificationError is a ValueError.
+            results["identification"] = None
+            nulls["identification"] = f"the identification failed: {exc}"
+            say(f"  FAILED: {exc}; the identified case is left out")
+        else:
+            results["identification"] = identification.to_dict(sim.plant)
+            case_list.append(Case("identified", "identified nominal model", identification.model))
     for case in case_list:
         say(f"case: {case.title}")
         case_data: dict[str, Any] = {
@@ -309,16 +359,29 @@ def run_experiment(
             )
             ilc = dataclasses.replace(ilc_base, setting=setting)
             run_dir = runs / case.key / setting
-            bags = _ros_run(
-                case_config(loaded, case.nominal, setting),
-                setting,
-                iterations,
-                run_dir,
-                exp.trial_timeout * (iterations + 1),
-                say,
-                mode,
-            )
-            metrics, series = analyse_trials(_read_bags(bags, common), common, ilc, case.nominal)
+            try:
+                bags = _ros_run(
+                    case_config(loaded, case.nominal, setting),
+                    setting,
+                    iterations,
+                    run_dir,
+                    exp.trial_timeout * (iterations + 1),
+                    say,
+                    mode,
+                    resume,
+                )
+                metrics, series = analyse_trials(
+                    _read_bags(bags, common), common, ilc, case.nominal
+                )
+            except (RunError, BagError, RuntimeError, ValueError, OSError) as exc:
+                case_data["settings"][setting] = None
+                nulls[f"cases.{case.key}.settings.{setting}"] = (
+                    f"{report.NAMES.get(setting, setting)} failed: {exc} "
+                    f"(continue with: experiment --resume {out})"
+                )
+                say(f"    FAILED: {exc}")
+                report.write_json(results, out / "results.json")
+                continue
             case_data["settings"][setting] = {
                 "name": report.NAMES.get(setting, setting),
                 "run_dir": str(run_dir),
@@ -331,8 +394,12 @@ def run_experiment(
                 f"max {max(metrics[-1].load_max):.2e} rad "
                 f"(initial RMS {max(metrics[0].load_rms):.2e}; worst joint)"
             )
-        assert initial is not None
-        case_data["initial"] = initial.to_dict()
+            case_data["initial"] = initial.to_dict()
+            results["cases"][case.key] = case_data
+            report.write_json(results, out / "results.json")
+        if initial is None:
+            case_data["initial"] = None
+            nulls[f"cases.{case.key}.initial"] = "every setting of the case failed"
         results["cases"][case.key] = case_data
 
     if sweep:
@@ -356,9 +423,16 @@ def run_experiment(
     }
     results["package_versions"] = _package_versions()
     results["wall_time_s"] = time.monotonic() - start
+    results["complete"] = not failures(results)
     _write_report(out, results, all_series, common, floor, analyses)
     say(f"report written to {out}/ ({results['wall_time_s']:.0f} s)")
     return results
+
+
+def failures(results: Mapping[str, Any]) -> dict[str, str]:
+    """What failed (JSON path -> reason): the null settings and identification."""
+    nulls: Mapping[str, str] = results.get("nulls") or {}
+    return {k: v for k, v in nulls.items() if k == "identification" or ".settings." in k}
 
 
 def _write_report(
@@ -374,6 +448,8 @@ def _write_report(
         traj.t, traj.position, traj.velocity, traj.acceleration, out / "fig4_trajectory.png"
     )
     for case, s in series.items():
+        if not s:
+            continue
         report.plot_load_errors(
             s, case, results["iterations"], floor, out / f"load_error_{case}.png"
         )
@@ -388,6 +464,49 @@ def _write_report(
         )
     report.write_json(results, out / "results.json")
     report.write_readme(results, floor, out / "README.md")
+
+
+#: What an experiment started with, for ``--resume`` (in the report directory).
+ARGUMENTS_FILE = "experiment_arguments.json"
+CONFIG_COPY = "experiment_config.yaml"
+
+
+def _save_arguments(
+    out: Path, config: Path, iterations: int | None, sweep: bool, mode: str, rt_priority: int
+) -> None:
+    from .orchestrate import write_summary
+
+    out.mkdir(parents=True, exist_ok=True)
+    copy = out / CONFIG_COPY
+    HilcConfig.load(config).file.write(copy)
+    write_summary(
+        out / ARGUMENTS_FILE,
+        {
+            "config": str(Path(config).resolve()),
+            "config_copy": CONFIG_COPY,
+            "iterations": iterations,
+            "sweep": sweep,
+            "mode": mode,
+            "rt_priority": rt_priority,
+        },
+    )
+
+
+def _resumed_arguments(out: Path) -> tuple[Path, int | None, bool, str, int]:
+    try:
+        args = json.loads((out / ARGUMENTS_FILE).read_text())
+        return (
+            out / str(args["config_copy"]),
+            None if args["iterations"] is None else int(args["iterations"]),
+            bool(args["sweep"]),
+            str(args["mode"]),
+            int(args["rt_priority"]),
+        )
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(
+            f"--resume {out}: not an experiment's report directory (cannot read "
+            f"{ARGUMENTS_FILE}: {exc})"
+        ) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -408,6 +527,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--config", type=Path, default=None, help="parameter file (default: the installed one)"
     )
     parser.add_argument("--out", type=Path, default=Path("report"), help="report directory")
+    parser.add_argument(
+        "--resume",
+        type=Path,
+        metavar="DIR",
+        default=None,
+        help="continue the interrupted experiment whose report directory is DIR (with the "
+        "arguments and parameters it started with)",
+    )
     parser.add_argument(
         "--iterations", type=int, default=None, help="override experiment.iterations"
     )
@@ -434,16 +561,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.workers < 1:
             raise ConfigError(f"--workers: expected an integer >= 1, got {args.workers}")
-        run_experiment(
+        results = run_experiment(
             args.config or default_config_path(),
-            args.out,
+            args.resume or args.out,
             args.iterations,
             args.sweep,
             workers=args.workers,
             mode=args.mode,
             rt_priority=args.rt_priority,
+            resume=args.resume is not None,
         )
     except ConfigError as exc:
         print(f"experiment: invalid configuration: {exc}", file=sys.stderr)
         return 2
+    except RunError as exc:  # writing a result (a full disk)
+        print(f"experiment: {exc}", file=sys.stderr)
+        return 1
+    failed = failures(results)
+    if failed:
+        print(
+            f"experiment: {len(failed)} part(s) failed, the rest is reported:\n"
+            + "\n".join(f"  {k}: {v}" for k, v in failed.items()),
+            file=sys.stderr,
+        )
+        return 1
     return 0

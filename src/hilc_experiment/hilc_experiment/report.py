@@ -182,7 +182,7 @@ def plot_metrics(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
         rows, len(cases), figsize=(5.5 * len(cases), 3.5 * rows), squeeze=False, sharey="row"
     )
     for col, case in enumerate(cases):
-        for key, run in results["cases"][case]["settings"].items():
+        for key, run in settings(results["cases"][case]):
             its = [m["trial_id"] for m in run["iterations"]]
             for row, field in enumerate(("load_rms", "load_max")):
                 axes[row][col].semilogy(
@@ -227,7 +227,7 @@ def realtime_table(results: Mapping[str, Any]) -> str:
     ]
     n = results.get("n_samples", 0)
     for case, case_data in results["cases"].items():
-        for key, run in case_data["settings"].items():
+        for key, run in settings(case_data):
             counts = [m.get("counts", {}) for m in run["iterations"]]
             cells = []
             for name in REALTIME_COUNTS:
@@ -256,10 +256,52 @@ def plot_sweep(sweep: Mapping[str, Sequence[float]], floor: Floor, path: Path) -
     return _save(fig, path)
 
 
+def without_nan(data: Any, where: str = "") -> tuple[Any, dict[str, str]]:
+    """``data`` with every NaN or infinite number replaced by None, and where each was.
+
+    JSON has no NaN; a number that came out NaN (a signal the bag lacked) is reported as
+    null with a reason rather than ending the report.
+    """
+    found: dict[str, str] = {}
+
+    def clean(x: Any, at: str) -> Any:
+        if isinstance(x, float) and not math.isfinite(x):
+            found[at] = f"not a finite number ({x}): a signal the trial lacked"
+            return None
+        if isinstance(x, Mapping):
+            return {k: clean(v, f"{at}.{k}" if at else str(k)) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [clean(v, f"{at}[{i}]") for i, v in enumerate(x)]
+        return x
+
+    return clean(data, where), found
+
+
 def write_json(data: Mapping[str, Any], path: Path) -> Path:
-    """Write ``data`` as indented JSON (NaN is not valid JSON and is refused)."""
-    path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
+    """Write ``data`` as indented JSON, atomically; NaN becomes null with a reason under
+    ``nulls`` (which ``data``'s own ``nulls``, if any, joins).
+
+    Raises
+    ------
+    OSError
+        If it cannot be written (no temporary file is left).
+    """
+    clean, found = without_nan(data)
+    if found:
+        clean["nulls"] = {**(clean.get("nulls") or {}), **found}
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(json.dumps(clean, indent=2, allow_nan=False) + "\n")
+        tmp.replace(path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
+
+
+def settings(case_data: Mapping[str, Any]) -> list[tuple[str, Mapping[str, Any]]]:
+    """The settings of a case that produced results (a failed one is null)."""
+    return [(k, v) for k, v in case_data.get("settings", {}).items() if v is not None]
 
 
 def _fmt(x: float) -> str:
@@ -273,15 +315,26 @@ def results_table(results: Mapping[str, Any], floor: Floor) -> str:
         "|---|---|---|---|---|---|---|",
     ]
     for case, case_data in results["cases"].items():
-        initial = case_data["initial"]
-        rows = [("none", worst(initial["load_max"]), worst(initial["load_rms"]))]
+        initial = case_data.get("initial")
+        rows: list[tuple[str, float | None, float | None]] = []
+        if initial is not None:
+            rows.append(("none", worst(initial["load_max"]), worst(initial["load_rms"])))
         for key, run in case_data["settings"].items():
+            if run is None:
+                rows.append((key, None, None))
+                continue
             last = run["iterations"][-1]
             rows.append((key, worst(last["load_max"]), worst(last["load_rms"])))
         accurate = results["cases"].get("accurate", {}).get("settings", {})
         for key, mx, rms in rows:
+            if mx is None or rms is None:
+                lines.append(
+                    f"| {CASE_TITLES.get(case, case)} | {NAMES.get(key, key)} | - | - | "
+                    "failed (see below) | failed | - |"
+                )
+                continue
             p_max, p_rms = PAPER.get(case, {}).get(key, (math.nan, math.nan))
-            reference = accurate.get(key)
+            reference = accurate.get(key) or None
             accurate_rms = worst(reference["iterations"][-1]["load_rms"]) if reference else None
             goal = goal_met(case, key, mx, rms, floor, accurate_rms)
             lines.append(
@@ -341,8 +394,21 @@ def identification_section(identification: Mapping[str, Any]) -> str:
 
 def ranking(results: Mapping[str, Any], case: str) -> list[str]:
     """Settings of a case ordered by final RMS load error, best first."""
-    runs = results["cases"][case]["settings"]
+    runs = dict(settings(results["cases"][case]))
     return sorted(runs, key=lambda k: worst(runs[k]["iterations"][-1]["load_rms"]))
+
+
+def _nulls_section(results: Mapping[str, Any]) -> list[str]:
+    """What failed or came out NaN, each with its reason (nothing if all went well)."""
+    nulls: Mapping[str, str] = results.get("nulls") or {}
+    if not nulls:
+        return []
+    return [
+        "## Incomplete: what failed (null in results.json, with the reason)",
+        "",
+        *(f"- `{where}`: {why}" for where, why in nulls.items()),
+        "",
+    ]
 
 
 def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
@@ -358,8 +424,9 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
         f"Initial run plus {results['iterations']} iterations per setting, "
         f"{results.get('mode', 'lockstep')}, measured through the load encoder (one count = "
         f"{floor.count:.3e} rad; quantization floor RMS {floor.rms:.3e}, max {floor.max:.3e} rad).",
-        f"Wall time {results['wall_time_s']:.0f} s.",
+        f"Wall time {results.get('wall_time_s', math.nan):.0f} s.",
         "",
+        *_nulls_section(results),
         "## After the last iteration, beside the paper (SCENARIO.md, measured from its figures)",
         "",
         results_table(results, floor),

@@ -2,12 +2,21 @@
 
 * :mod:`.processes`: the nodes as child processes (found through the ament index);
 * :mod:`.driver`: :class:`Orchestrator`, the rclpy node that drives the trial protocol;
-* :mod:`.run`: :func:`run_trials` and the ``run_trials`` command line.
+* :mod:`.run`: :func:`run_trials`, :func:`resume_run` and the ``run_trials`` command line.
 """
 
-from .driver import DEFAULT_TIMEOUT_S, Orchestrator
+from .driver import DEFAULT_TIMEOUT_S, Orchestrator, write_summary
 from .processes import NodeProcess, RunError, find_executable, stop_processes
-from .run import MODES, RunSummary, TrialReport, effective_config, main, run_trials
+from .run import (
+    MODES,
+    RunSummary,
+    TrialReport,
+    effective_config,
+    main,
+    resume_run,
+    run_trials,
+    set_aside,
+)
 
 __all__ = [
     "DEFAULT_TIMEOUT_S",
@@ -20,6 +29,9 @@ __all__ = [
     "effective_config",
     "find_executable",
     "main",
+    "resume_run",
     "run_trials",
+    "set_aside",
     "stop_processes",
+    "write_summary",
 ]

@@ -6,9 +6,9 @@ flipped inside a chunk goes unnoticed. :class:`McapStream` writes the same forma
 (https://mcap.dev/spec, profile ``ros2``, as rosbag2's MCAP storage does) so that:
 
 * the header, the schemas and the channels are on disk before the first message;
-* messages go into small chunks (:data:`CHUNK_BYTES`), each written with its CRC-32 and
-  message indexes and flushed to the kernel at once: a SIGKILL loses at most the chunk
-  being filled;
+* messages go into small chunks (:data:`CHUNK_BYTES`, :data:`CHUNK_AGE_S`), each
+  written with its CRC-32 and message indexes and flushed to the kernel at once: a
+  SIGKILL loses at most the chunk being filled;
 * the file's SHA-256 is computed as it is written (:attr:`McapStream.sha256`), for the
   bag's metadata;
 * each channel's metadata holds ``offered_qos_profiles`` and ``topic_type_hash``, the two
@@ -23,8 +23,10 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import io
+import math
 import os
 import struct
+import time
 import zlib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -37,6 +39,8 @@ MAGIC = b"\x89MCAP0\r\n"
 #: A chunk is written once it holds this many bytes [B]: about 200 lockstep samples of a
 #: joint, a fraction of a second of real time.
 CHUNK_BYTES = 64 * 1024
+#: ... or once its first message is this old [s], so that a slow trial loses little too.
+CHUNK_AGE_S = 0.2
 
 _HEADER, _FOOTER, _SCHEMA, _CHANNEL, _MESSAGE = 0x01, 0x02, 0x03, 0x04, 0x05
 _CHUNK, _MESSAGE_INDEX, _CHUNK_INDEX, _STATISTICS = 0x06, 0x07, 0x08, 0x0B
@@ -80,6 +84,8 @@ class McapStream:
         The header's library field.
     chunk_bytes
         Chunk size that triggers a write [B].
+    chunk_age_s
+        Age of a chunk's first message that triggers a write [s].
 
     Raises
     ------
@@ -87,8 +93,16 @@ class McapStream:
         If the file exists or cannot be written (a full disk included).
     """
 
-    def __init__(self, path: Path, library: str, chunk_bytes: int = CHUNK_BYTES) -> None:
+    def __init__(
+        self,
+        path: Path,
+        library: str,
+        chunk_bytes: int = CHUNK_BYTES,
+        chunk_age_s: float = CHUNK_AGE_S,
+    ) -> None:
         self.path = path
+        self._chunk_age_s = chunk_age_s
+        self._chunk_due = math.inf
         self._file: BinaryIO = path.open("xb")
         self._hash = hashlib.sha256()
         self._offset = 0
@@ -135,6 +149,8 @@ class McapStream:
     def write(self, channel_id: int, log_time: int, data: bytes | memoryview) -> None:
         """Append one message; the chunk is written once it is full."""
         c = self._chunk
+        if not c.index:
+            self._chunk_due = time.monotonic() + self._chunk_age_s
         c.index.setdefault(channel_id, []).append((log_time, c.data.tell()))
         c.data.write(
             struct.pack("<BQHIQQ", _MESSAGE, 22 + len(data), channel_id, 0, log_time, log_time)
@@ -142,7 +158,7 @@ class McapStream:
         c.data.write(data)
         c.start, c.end = min(c.start, log_time), max(c.end, log_time)
         self._counts[channel_id] += 1
-        if c.data.tell() >= self._chunk_bytes:
+        if c.data.tell() >= self._chunk_bytes or time.monotonic() >= self._chunk_due:
             self.flush()
 
     def flush(self) -> None:
@@ -352,4 +368,4 @@ def _chunk_messages(
             yield cid, log_time, body[22:]
 
 
-__all__ = ["CHUNK_BYTES", "MAGIC", "McapStream", "Scanned", "scan"]
+__all__ = ["CHUNK_AGE_S", "CHUNK_BYTES", "MAGIC", "McapStream", "Scanned", "scan"]

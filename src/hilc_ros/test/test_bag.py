@@ -400,3 +400,164 @@ def test_protocol_qos_as_a_bag_records_it_and_bag_path() -> None:
     assert qos.duration_to_qos_time(2**63 - 1) == qos.INFINITE
     # the rclpy profile and the recorded one agree
     assert qos.topic_profile(names.MOTOR_ENCODER, N).depth == sample.depth
+
+
+# ----------------------------------------------------------------- integrity, crash safety
+def _storage(path: Path) -> Path:
+    (mcap,) = path.glob("*.mcap")
+    return mcap
+
+
+def _copy_with(path: Path, dst: Path, edit: Any) -> Path:
+    shutil.copytree(path, dst)
+    data = bytearray(_storage(dst).read_bytes())
+    edit(data)
+    _storage(dst).write_bytes(bytes(data))
+    return dst
+
+
+def test_a_flipped_byte_anywhere_in_the_storage_is_refused(tmp_path: Path) -> None:
+    path, _data, _ff = _write(tmp_path / "b")
+    size = _storage(path).stat().st_size
+    for i, at in enumerate(range(0, size, max(1, size // 40))):
+
+        def flip(data: bytearray, at: int = at) -> None:
+            data[at] ^= 0x01
+
+        bad = _copy_with(path, tmp_path / f"flip{i}", flip)
+        with pytest.raises(BagError, match=re.escape(str(bad))):
+            read_trial(bad, 1, N, DT)
+
+
+def test_a_sample_changed_in_place_is_refused_by_the_digest(tmp_path: Path) -> None:
+    path, data, _ff = _write(tmp_path / "b")
+    old = np.float64(data.load[0, 17]).tobytes()
+    new = np.float64(data.load[0, 17] + 0.01).tobytes()
+
+    def raise_sample(content: bytearray) -> None:
+        at = bytes(content).index(old)
+        content[at : at + 8] = new
+
+    bad = _copy_with(path, tmp_path / "edited", raise_sample)
+    with pytest.raises(BagError, match="is corrupt: its SHA-256"):
+        read_trial(bad, 1, N, DT)
+    # Without the digest (a bag copied by another tool), the chunk's CRC still refuses it.
+    meta = yaml.safe_load((bad / "metadata.yaml").read_text())
+    del meta["rosbag2_bagfile_information"]["custom_data"][bag.KEY_SHA256]
+    (bad / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    with pytest.raises(BagError, match=r"(?i)checksum|crc"):
+        read_trial(bad, 1, N, DT)
+
+
+KILLED_WRITER = """
+import os, signal, sys
+import numpy as np
+import hilc_ros.bag as bag
+from hilc_ros.protocol import names
+path, n, upto = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+w = bag.TrialBagWriter(path, bag.trial_custom_data(5, 0.001, n, ["joint1"]), n_samples=n)
+rng = np.random.default_rng(0)
+for k in range(upto):
+    w.write(names.MOTOR_ENCODER, k * 1_000_000,
+            bag.encoder_cdr(k, [k * 1e-3], ["joint1/motor"], 1_000_000, [0.0]))
+    w.write(names.LOAD_ENCODER, k * 1_000_000,
+            bag.encoder_cdr(k, [k * 1e-4], ["joint1/load"], 1_000_000))
+w._stream.flush()  # what the chunk age would flush a moment later
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_writer_killed_mid_trial_leaves_a_readable_bag_marked_incomplete(
+    tmp_path: Path,
+) -> None:
+    import subprocess
+    import sys
+
+    path = tmp_path / "trial_005"
+    done = subprocess.run(
+        [sys.executable, "-c", KILLED_WRITER, str(path), str(N), "120"], check=False
+    )
+    assert done.returncode == -9
+    custom = bag.read_metadata(path)["custom_data"]
+    assert bag.is_open(custom)
+    with pytest.raises(BagError, match="incomplete: the recorder stopped before closing it"):
+        read_trial(path, 1, N, DT)
+    scanned, messages = bag.mcap.scan(_storage(path))
+    assert not scanned.complete
+    assert len(messages) == 2 * 120  # every message written before the kill
+    # The arrays were never recorded, so not even allow_missing can name the trial.
+    with pytest.raises(BagError, match=re.escape(f"no {names.NEXT_TRIAL} message")):
+        read_trial(path, 1, N, DT, allow_missing=True)
+
+
+def test_messages_are_exact_cdr_for_rosbags_typestore_and_rclpy(tmp_path: Path) -> None:
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, String, UInt32
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    samples = {
+        "sensor_msgs/msg/JointState": JointState(name=["a/motor"], position=[1.0], effort=[2.0]),
+        "std_msgs/msg/Float64MultiArray": Float64MultiArray(data=[1.0, 2.0]),
+        "std_msgs/msg/UInt32": UInt32(data=7),
+        "std_msgs/msg/String": String(data="/x/trial_001"),
+    }
+    for msgtype, msg in samples.items():
+        raw = bytes(serialize_message(msg))
+        exact = bytes(cdr.exact(raw, msgtype))
+        assert exact == raw[: len(exact)]
+        assert len(exact) == len(
+            store.serialize_cdr(store.deserialize_cdr(exact, msgtype), msgtype)
+        )
+    path, _data, _ff = _write(tmp_path / "b")
+    types = {t.name: t for t in names.TOPICS.values()}
+    with Reader(path) as reader:
+        count = 0
+        for connection, _t, raw in reader.messages():
+            store.deserialize_cdr(raw, connection.msgtype)
+            module, _, name = connection.msgtype.partition("/msg/")
+            py_type = getattr(__import__(f"{module}.msg", fromlist=[name]), name)
+            deserialize_message(raw, py_type)
+            count += 1
+        assert count == reader.message_count > 0
+        for c in reader.connections:
+            assert c.digest == store.hash_rihs01(c.msgtype)
+    info = bag.read_metadata(path)
+    assert info["ros_distro"] == "jazzy"
+    assert types  # the protocol's topic table is what the bag's topics come from
+
+
+def test_a_full_disk_gives_one_clear_error_and_leaves_no_temporary_file(tmp_path: Path) -> None:
+    import os
+    import subprocess
+
+    mount = tmp_path / "small"
+    mount.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mount)], check=True)
+    try:
+        writer = bag.TrialBagWriter(
+            mount / "trial_005", bag.trial_custom_data(5, DT, 5000, NAMES), n_samples=5000
+        )
+
+        def fill() -> None:
+            for k in range(5000):
+                message = bag.encoder_cdr(k, [0.0], NAMES, dt_ns(DT), [0.0])
+                writer.write(names.MOTOR_ENCODER, k, message)
+
+        full = r"cannot write the bag \(the disk is full\); it is left as it is, marked"
+        with pytest.raises(BagError, match=full):
+            fill()
+        writer.close()  # nothing more to do: it gave up
+        leftovers = sorted(p.name for p in mount.rglob("*"))
+        assert leftovers == ["metadata.yaml", "trial_005", "trial_005.mcap"]
+        assert bag.is_open(bag.read_metadata(mount / "trial_005")["custom_data"])
+        # A bag that cannot even be started leaves nothing behind.
+        with pytest.raises(BagError, match="cannot create the bag"):
+            bag.TrialBagWriter(mount / "trial_006", {}, n_samples=10)
+        assert not (mount / "trial_006").exists()
+    finally:
+        subprocess.run(["umount", "-l", str(mount)], check=False)

@@ -274,6 +274,9 @@ class Scanned:
     ----------
     channels
         Channel id -> (topic, message encoding, schema name).
+    channel_metadata
+        Channel id -> the channel's metadata (``offered_qos_profiles``,
+        ``topic_type_hash``).
     complete
         Whether the file ends with a footer (it was closed).
     chunks
@@ -283,6 +286,7 @@ class Scanned:
     channels: dict[int, tuple[str, str, str]]
     complete: bool
     chunks: int
+    channel_metadata: dict[int, dict[str, str]]
 
 
 def scan(path: Path) -> tuple[Scanned, list[tuple[int, int, bytes]]]:
@@ -308,8 +312,16 @@ def scan(path: Path) -> tuple[Scanned, list[tuple[int, int, bytes]]]:
         raise BagError(f"{path}: cannot read the storage file ({exc.strerror or exc})") from None
     if not data.startswith(MAGIC):
         raise BagError(f"{path}: not an MCAP file (magic {data[:8]!r})")
+    try:
+        return _scan(path, data)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise BagError(f"{path}: a record is corrupt ({type(exc).__name__}: {exc})") from None
+
+
+def _scan(path: Path, data: bytes) -> tuple[Scanned, list[tuple[int, int, bytes]]]:
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str, str]] = {}
+    channel_metadata: dict[int, dict[str, str]] = {}
     messages: list[tuple[int, int, bytes]] = []
     complete = False
     n_chunks = 0
@@ -330,8 +342,9 @@ def scan(path: Path) -> tuple[Scanned, list[tuple[int, int, bytes]]]:
         elif opcode == _CHANNEL:
             cid, sid = struct.unpack_from("<HH", body)
             topic, at = _read_string(body, 4)
-            encoding, _ = _read_string(body, at)
+            encoding, at = _read_string(body, at)
             channels[cid] = (topic, encoding, schemas.get(sid, ""))
+            channel_metadata[cid] = _read_map(body, at)
         elif opcode == _CHUNK:
             _s, _e, size, crc = struct.unpack_from("<QQQI", body)
             compression, at = _read_string(body, 28)
@@ -345,12 +358,21 @@ def scan(path: Path) -> tuple[Scanned, list[tuple[int, int, bytes]]]:
             n_chunks += 1
         elif opcode == _MESSAGE:
             messages.extend(_chunk_messages(path, _record(_MESSAGE, body), channels))
-    return Scanned(channels, complete, n_chunks), messages
+    return Scanned(channels, complete, n_chunks, channel_metadata), messages
 
 
 def _read_string(body: bytes, at: int) -> tuple[str, int]:
     (n,) = struct.unpack_from("<I", body, at)
     return body[at + 4 : at + 4 + n].decode(), at + 4 + n
+
+
+def _read_map(body: bytes, at: int) -> dict[str, str]:
+    (n,) = struct.unpack_from("<I", body, at)
+    end, at, out = at + 4 + n, at + 4, {}
+    while at < end:
+        key, at = _read_string(body, at)
+        out[key], at = _read_string(body, at)
+    return out
 
 
 def _chunk_messages(

@@ -28,8 +28,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -235,7 +237,12 @@ def set_aside(run_dir: Path, bag: Path) -> Path:
     n = 0
     while (target := target_dir / f"{bag.name}.{n}").exists():
         n += 1
-    os.replace(bag, target)
+    try:
+        os.replace(bag, target)
+    except OSError as exc:
+        if exc.errno != errno.EXDEV:
+            raise
+        shutil.move(bag, target)  # bags/ on another file system: copied, then removed
     return target
 
 

@@ -11,7 +11,7 @@
 """
 
 from .diagnostics import ERROR, OK, STALE, WARN, Counters, Diagnostics, Status
-from .executor import make_executor, spin
+from .executor import guarded, make_executor, spin
 from .node import EXIT_CONFIG, EXIT_FAILURE, EXIT_OK, STOP, HilcNode, main
 from .spec import FrameworkParams, NodeSpec
 
@@ -30,6 +30,7 @@ __all__ = [
     "HilcNode",
     "NodeSpec",
     "Status",
+    "guarded",
     "main",
     "make_executor",
     "spin",

@@ -69,6 +69,37 @@ class CallbackFailures:
             )
 
 
+def failures_of(node: Any) -> CallbackFailures:
+    """The node's failure counter (``node.callback_failures``), created on first use."""
+    failures = getattr(node, "callback_failures", None)
+    if not isinstance(failures, CallbackFailures):
+        failures = CallbackFailures()
+        node.callback_failures = failures
+    return failures
+
+
+def guarded(node: Any, callback: Callable[..., Any]) -> Callable[..., Any]:
+    """``callback`` that reports an exception (:class:`CallbackFailures`) instead of
+    raising it into the executor.
+
+    Needed under the EventsExecutor: when a subscription's callback raises there, the
+    messages that were already waiting on that subscription are not taken until another
+    message arrives (measured: a burst of 6 with a raise at the second, the other 4
+    delivered only by a later message; at the end of a trial, never). Caught inside the
+    callback, the executor goes on taking them. (The SingleThreadedExecutor's wait set
+    finds them again anyway.)
+    """
+
+    def call(*args: Any) -> Any:
+        try:
+            return callback(*args)
+        except Exception as exc:
+            failures_of(node).report(node, exc)
+            return None
+
+    return call
+
+
 def spin(
     node: Any,
     executor: Executor,
@@ -88,8 +119,7 @@ def spin(
     which is logged and counted (``node.callback_failures``); ending the node would cost
     the trial and everything in flight.
     """
-    failures = CallbackFailures()
-    node.callback_failures = failures
+    failures = failures_of(node)
     next_parent_check = time.monotonic() + PARENT_CHECK_S
     executor.add_node(node)
     try:
@@ -120,6 +150,8 @@ __all__ = [
     "PARENT_ENV",
     "SPIN_TIMEOUT_S",
     "CallbackFailures",
+    "failures_of",
+    "guarded",
     "make_executor",
     "orphaned",
     "spin",

@@ -10,8 +10,9 @@ bytes by :mod:`hilc_ros.protocol.cdr`, and the bag stores exact CDR).
 
 A bag that cannot be written (a full disk) is left as it is, marked incomplete, and not
 announced; the error line (``cannot record trial <id>: ...``) names the cause, and the
-node goes on. A failing callback does not end the node
-(:func:`hilc_ros.framework.executor.spin`).
+node goes on. A failing callback does not end the node, and costs only its message: every
+callback is :func:`hilc_ros.framework.executor.guarded` (under the EventsExecutor a
+callback that raises would leave the messages queued behind it untaken).
 
 The bag closes when ``trial_done`` has arrived and every sample of the plant's
 per-sample topics is in (the encoders and, when recorded, the ground truth) and the
@@ -44,7 +45,7 @@ from std_msgs.msg import Float64MultiArray, String, UInt32
 from std_srvs.srv import Trigger
 
 from .. import bag
-from ..framework import ERROR, OK, WARN, HilcNode, NodeSpec, Status
+from ..framework import ERROR, OK, WARN, HilcNode, NodeSpec, Status, guarded
 from ..framework import main as run_node
 from ..protocol import MessageError, cdr, labels, names, unpack_feedforward
 from ..protocol.qos import bag_profile, offered_profile, topic_profile
@@ -169,7 +170,7 @@ class RecorderNode(HilcNode):
         self.create_subscription(
             Float64MultiArray,
             names.NEXT_TRIAL,
-            self._on_next_trial,
+            guarded(self, self._on_next_trial),
             topic_profile(names.NEXT_TRIAL),
             raw=True,
         )
@@ -179,19 +180,23 @@ class RecorderNode(HilcNode):
                 self._sample_subs[topic] = self.create_subscription(
                     JointState,
                     topic,
-                    self._joint_state_callback(topic),
+                    guarded(self, self._joint_state_callback(topic)),
                     topic_profile(topic, n),
                     raw=True,
                 )
         self._sample_subs[names.TORQUE_COMMAND] = self.create_subscription(
             Float64MultiArray,
             names.TORQUE_COMMAND,
-            self._on_torque,
+            guarded(self, self._on_torque),
             topic_profile(names.TORQUE_COMMAND, n),
             raw=True,
         )
         self.create_subscription(
-            UInt32, names.TRIAL_DONE, self._on_trial_done, topic_profile(names.TRIAL_DONE), raw=True
+            UInt32,
+            names.TRIAL_DONE,
+            guarded(self, self._on_trial_done),
+            topic_profile(names.TRIAL_DONE),
+            raw=True,
         )
         self._recorded_pub = self.create_publisher(
             String, names.TRIAL_RECORDED, topic_profile(names.TRIAL_RECORDED)
@@ -199,7 +204,7 @@ class RecorderNode(HilcNode):
         self.create_service(Trigger, names.RECORD_START, self._on_start)
         self.create_service(Trigger, names.RECORD_STOP, self._on_stop)
         # One steady timer checks the completion deadline (no timer created per trial).
-        self.create_timer(TIMEOUT_CHECK_PERIOD, self._on_timer)
+        self.create_timer(TIMEOUT_CHECK_PERIOD, guarded(self, self._on_timer))
         self.log.info(
             f"recorder configured: bags in {self.output_dir}, topics {', '.join(self.topics)}, "
             f"{self.n_samples} samples per trial, completion timeout "

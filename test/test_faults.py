@@ -138,9 +138,11 @@ def _interrupt(
     proc = _run(args, log)
     bag = run_dir / "bags" / f"trial_{trial:03d}"
     try:
+        # A resumed run sets the old bag aside before it starts the nodes.
+        _wait(lambda: len(_children(proc.pid)) == 4 or proc.poll() is not None, "the nodes")
+        nodes = _children(proc.pid)
         _wait(lambda: _recording(bag) or proc.poll() is not None, f"{bag} being recorded")
         assert proc.poll() is None, log.read_text()
-        nodes = _children(proc.pid)
         assert set(nodes) == set(NODES), nodes
         os.kill(proc.pid if victim == "run_trials" else nodes[victim], signal.SIGKILL)
         code = proc.wait(WAIT_S)

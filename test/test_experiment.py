@@ -129,3 +129,48 @@ def test_results_match_the_bags_they_came_from(experiment: tuple[Path, dict]) ->
         # the initial run does not depend on the setting: every setting's trial 0 is the same
         firsts = {run["iterations"][0]["load_rms"][0] for run in case["settings"].values()}
         assert max(firsts) == pytest.approx(min(firsts), rel=1e-12)
+
+
+def test_a_failed_setting_and_a_nan_are_null_with_a_reason(tmp_path: Path) -> None:
+    """results.json and the README say what failed and why; the rest is reported."""
+    from hilc_experiment import report
+
+    good = {
+        "trial_id": 1, "load_rms": [2e-5], "load_max": [5e-5], "true_load_rms": [math.nan],
+        "true_load_max": None, "ep_rms": [0.0], "gamma_u": [1.0], "gamma_r": [1.0],
+        "counts": {}, "source": "b",
+    }  # fmt: skip
+    results = {
+        "iterations": 1,
+        "mode": "lockstep",
+        "wall_time_s": 1.0,
+        "cases": {
+            "accurate": {
+                "initial": {**good, "trial_id": 0},
+                "settings": {
+                    "refilc_l": {"name": "RefILC(L)", "iterations": [good]},
+                    "refilc_l+trqilc_l": None,
+                },
+            }
+        },
+        "nulls": {"cases.accurate.settings.refilc_l+trqilc_l": "RefILC(L)+TrqILC(L) failed: X"},
+    }
+    path = report.write_json(results, tmp_path / "results.json")
+    on_disk = json.loads(path.read_text())
+    assert on_disk["cases"]["accurate"]["settings"]["refilc_l+trqilc_l"] is None
+    assert on_disk["cases"]["accurate"]["settings"]["refilc_l"]["iterations"][0][
+        "true_load_rms"
+    ] == [None]
+    nulls = on_disk["nulls"]
+    assert nulls["cases.accurate.settings.refilc_l+trqilc_l"].endswith("failed: X")
+    assert (
+        "not a finite number"
+        in nulls["cases.accurate.settings.refilc_l.iterations[0].true_load_rms[0]"]
+    )
+    assert not list(tmp_path.glob(".*.tmp"))
+    floor = report.Floor(2 * math.pi / 144_000)
+    readme = report.write_readme(on_disk, floor, tmp_path / "README.md").read_text()
+    assert "## Incomplete: what failed" in readme
+    assert "RefILC(L)+TrqILC(L) failed: X" in readme
+    assert "| accurate nominal model | RefILC(L)+TrqILC(L) | - | - | failed" in readme
+    assert report.ranking(on_disk, "accurate") == ["refilc_l"]

@@ -315,3 +315,54 @@ def test_a_callback_that_raises_costs_its_message_only(ros_context: Any, events:
         stop.set()
         thread.join(10.0)
         node.destroy_node()
+
+
+@pytest.mark.slow
+@pytest.mark.ros
+@pytest.mark.timeout(600)
+def test_experiment_killed_mid_setting_keeps_what_it_measured_and_resumes(
+    support: Any, tmp_path: Path
+) -> None:
+    config = support.configs.short_config(
+        tmp_path / "config",
+        {"experiment": {"iterations": ITERATIONS, "settings": ["refilc_l"], "identified": False}},
+    )
+    out = tmp_path / "report"
+    log = tmp_path / "experiment.log"
+    experiment = Path(sys.executable).parent / "experiment"
+    with log.open("ab") as f:
+        proc = subprocess.Popen(
+            [str(experiment), "--config", str(config), "--out", str(out)],
+            stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
+        )  # fmt: skip
+    interrupted = out / "runs" / "model_error" / "refilc_l"
+    try:
+        _wait(lambda: _recording(interrupted / "bags" / "trial_001"), "the second case's trial 1")
+        nodes = _children(proc.pid)
+        proc.kill()
+        proc.wait(WAIT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    pids = list(nodes.values())
+    _wait(lambda: not any(map(_alive, pids)), "the experiment's nodes to end")
+    # The finished setting was written as soon as it was measured.
+    partial = json.loads((out / "results.json").read_text())
+    assert partial["complete"] is False
+    done = partial["cases"]["accurate"]["settings"]["refilc_l"]["iterations"]
+    assert [m["trial_id"] for m in done] == list(range(ITERATIONS + 1))
+    finished_bags = {
+        p: p.read_bytes() for p in (out / "runs" / "accurate").rglob("*.mcap")
+    }  # fmt: skip
+    resumed = subprocess.run(
+        [str(experiment), "--resume", str(out)], capture_output=True, text=True, timeout=600
+    )
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert "finished before; its bags are read again" in resumed.stdout
+    results = json.loads((out / "results.json").read_text())
+    assert results["complete"] is True
+    assert results["nulls"] == {}
+    assert results["cases"]["accurate"]["settings"]["refilc_l"]["iterations"] == done
+    assert {p: p.read_bytes() for p in finished_bags} == finished_bags  # not run again
+    assert [p.name for p in (interrupted / "set_aside").iterdir()] == ["trial_001.0"]
+    assert json.loads((interrupted / "metrics.json").read_text())["resumed_at"] == [1]

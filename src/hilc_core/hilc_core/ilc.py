@@ -42,7 +42,7 @@ from typing import Literal
 import numpy as np
 
 from .config import ConfigError, param
-from .inversion import RationalFilter, inverse_of
+from .inversion import RationalFilter, apply_rows, inverse_of
 from .models import joint_models
 from .params import CommonParams, ModelParams
 from .qfilter import ZeroPhaseLowPass, check_rolloff, design_q
@@ -218,12 +218,7 @@ class Learner:
 
 
 def _rows(filters: tuple[RationalFilter, ...], x: FloatArray, before: str = "hold") -> FloatArray:
-    return np.stack(
-        [
-            f.apply(row, "hold" if before == "hold" else "zero")
-            for f, row in zip(filters, x, strict=True)
-        ]
-    )
+    return apply_rows(filters, x, "hold" if before == "hold" else "zero")
 
 
 def make_learner(

@@ -28,7 +28,9 @@ truncated at either end.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -111,18 +113,33 @@ class RationalFilter:
         """``H(exp(j 2 pi f dt))`` at the given frequencies [Hz]."""
         return zpk_response(self.num_roots, self.den_roots, self.gain, self.shift, self.dt, freq_hz)
 
-    def _split(self) -> tuple[FloatArray, FloatArray, FloatArray, float, int]:
+    @cached_property
+    def _plan(self) -> _Plan:
+        """The factors :meth:`apply` runs, computed once per filter (the roots never change)."""
         radius = np.abs(self.den_roots)
         outside = self.den_roots[radius > 1.0 + UNIT_CIRCLE_TOL]
         inside = self.den_roots[radius <= 1.0 + UNIT_CIRCLE_TOL]
         # 1/prod(1 - b z^-1) = z^m / (prod(-b) prod(1 - z/b)): gain and advance change.
         gain = self.gain / float(np.real(np.prod(-outside))) if len(outside) else self.gain
-        return (
-            _real_poly(self.num_roots),
-            _real_poly(inside),
-            _real_poly(1.0 / outside),
-            gain,
-            self.shift + len(outside),
+        fir = _real_poly(self.num_roots)
+        a_in = _real_poly(inside)
+        a_out = _real_poly(1.0 / outside)
+        shift = self.shift + len(outside)
+        on_circle = bool(np.any(np.abs(radius - 1.0) <= UNIT_CIRCLE_TOL))
+        # a pole on the unit circle has no steady state: such a recursion starts at rest
+        has_zi = len(a_in) > 1 and not on_circle
+        return _Plan(
+            fir=fir,
+            fir_zi=np.cumsum(fir[::-1])[::-1][1:],
+            a_in=a_in,
+            a_in_zi=signal.lfilter_zi([1.0], a_in) if has_zi else np.zeros(0),
+            a_out=a_out,
+            a_out_zi=signal.lfilter_zi([1.0], a_out) if len(a_out) > 1 else np.zeros(0),
+            gain=gain,
+            shift=shift,
+            pre=self.pad_length() + len(fir) + max(0, -shift),
+            post=len(fir) + max(0, shift) + 1,
+            on_circle=on_circle,
         )
 
     def pad_length(self) -> int:
@@ -136,6 +153,10 @@ class RationalFilter:
 
     def apply(self, x: NDArray[np.float64], before: Before = "hold") -> FloatArray:
         """Filter ``x`` along its last axis over the finite trial.
+
+        Every row (any leading shape) is filtered by the same recursions in one call
+        each (``scipy.signal.lfilter`` along the last axis), each row from its own
+        steady state.
 
         Parameters
         ----------
@@ -157,38 +178,100 @@ class RationalFilter:
             signal does not start at zero (a constant input would grow without bound).
         """
         x = np.asarray(x, dtype=float)
-        if x.ndim > 1:
-            return np.stack(
-                [self.apply(row, before) for row in x.reshape(-1, x.shape[-1])]
-            ).reshape(x.shape)
-        fir, a_in, a_out, gain, shift = self._split()
-        n = x.shape[-1]
-        pre = self.pad_length() + len(fir) + max(0, -shift)
-        post = len(fir) + max(0, shift) + 1
-        x0 = x[0] if before == "hold" else 0.0
-        padded = np.concatenate([np.full(pre, x0), x, np.full(post, x[-1])])
+        rows = x.reshape(-1, x.shape[-1])
+        return self._plan.run(rows, before).reshape(x.shape)
 
-        # Steady state of the FIR's transposed direct form for a constant input x0.
-        fir_zi = x0 * np.cumsum(fir[::-1])[::-1][1:]
-        v = signal.lfilter(fir, [1.0], padded, zi=fir_zi)[0] if len(fir) > 1 else fir[0] * padded
-        if len(a_out) > 1:
-            rev = v[::-1]
-            zi_end = signal.lfilter_zi([1.0], a_out) * rev[0]
-            v = signal.lfilter([1.0], a_out, rev, zi=zi_end)[0][::-1]
-        if len(a_in) > 1:
-            on_circle = np.any(np.abs(np.abs(self.den_roots) - 1.0) <= UNIT_CIRCLE_TOL)
-            if on_circle:
-                if before == "hold" and x[0] != 0.0:
+    def key(self) -> bytes:
+        """Bytes equal for filters that compute the same (rows sharing it go in one call)."""
+        p = self._plan
+        head = np.array([p.gain, p.shift, len(p.fir), len(p.a_in), len(p.a_out)], dtype=float)
+        return b"".join(a.tobytes() for a in (head, p.fir, p.a_in, p.a_out))
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """A :class:`RationalFilter` as the recursions :meth:`RationalFilter.apply` runs.
+
+    ``fir`` (causal numerator), ``a_out`` (the poles outside the unit circle, run backward
+    in time), ``a_in`` (the others, forward), each with its unit steady state (``*_zi``,
+    the state for a constant input of 1), then ``gain`` and an advance of ``shift``
+    samples; ``pre`` and ``post`` held samples pad the trial.
+    """
+
+    fir: FloatArray
+    fir_zi: FloatArray
+    a_in: FloatArray
+    a_in_zi: FloatArray
+    a_out: FloatArray
+    a_out_zi: FloatArray
+    gain: float
+    shift: int
+    pre: int
+    post: int
+    on_circle: bool
+
+    def run(self, x: FloatArray, before: Before) -> FloatArray:
+        """Filter the rows of ``x`` (n_rows, n_samples); see :meth:`RationalFilter.apply`."""
+        n = x.shape[-1]
+        x0 = x[:, :1] if before == "hold" else np.zeros((x.shape[0], 1))
+        padded = np.concatenate(
+            [np.repeat(x0, self.pre, axis=1), x, np.repeat(x[:, -1:], self.post, axis=1)], axis=1
+        )
+        fir = self.fir
+        if len(fir) > 1:
+            v = signal.lfilter(fir, [1.0], padded, axis=-1, zi=x0 * self.fir_zi)[0]
+        else:
+            v = fir[0] * padded
+        if len(self.a_out) > 1:
+            rev = v[:, ::-1]
+            v = signal.lfilter([1.0], self.a_out, rev, axis=-1, zi=self.a_out_zi * rev[:, :1])[0]
+            v = v[:, ::-1]
+        if len(self.a_in) > 1:
+            if self.on_circle:
+                if before == "hold" and np.any(x[:, 0] != 0.0):
+                    row = int(np.flatnonzero(x[:, 0] != 0.0)[0])
                     raise ValueError(
                         "a filter with a pole on the unit circle needs a signal that is zero "
-                        f"before the trial (before='zero' or x[0] == 0); got x[0] = {x[0]!r}"
+                        f"before the trial (before='zero' or x[0] == 0); got x[0] = "
+                        f"{float(x[row, 0])!r} (row {row})"
                     )
-                zi = np.zeros(len(a_in) - 1)
+                zi = np.zeros((x.shape[0], len(self.a_in) - 1))
             else:
-                zi = signal.lfilter_zi([1.0], a_in) * v[0]
-            v = signal.lfilter([1.0], a_in, v, zi=zi)[0]
-        start = pre + shift
-        return np.asarray(gain * v[start : start + n], dtype=float)
+                zi = self.a_in_zi * v[:, :1]
+            v = signal.lfilter([1.0], self.a_in, v, axis=-1, zi=zi)[0]
+        start = self.pre + self.shift
+        return np.asarray(self.gain * v[:, start : start + n], dtype=float)
+
+
+def apply_rows(
+    filters: Sequence[RationalFilter], x: NDArray[np.float64], before: Before = "hold"
+) -> FloatArray:
+    """Filter row ``j`` of ``x`` (n_rows, n_samples) by ``filters[j]``.
+
+    Rows whose filters compute the same (equal :meth:`RationalFilter.key`: identical
+    joints) are filtered together, one call per recursion, so identical joints cost about
+    what one joint does; each row gives exactly what ``filters[j].apply(x[j])`` gives.
+
+    Raises
+    ------
+    ValueError
+        If there is not one filter per row.
+    """
+    x = np.asarray(x, dtype=float)
+    if x.ndim != 2 or x.shape[0] != len(filters):
+        raise ValueError(
+            f"apply_rows: expected ({len(filters)}, n_samples), one row per filter, "
+            f"got shape {x.shape}"
+        )
+    groups: dict[bytes, list[int]] = {}
+    for j, f in enumerate(filters):
+        groups.setdefault(f.key(), []).append(j)
+    if len(groups) == 1:
+        return filters[0].apply(x, before)
+    out = np.empty_like(x)
+    for members in groups.values():
+        out[members] = filters[members[0]].apply(x[members], before)
+    return out
 
 
 def inverse_of(model: DiscreteModel) -> RationalFilter:
@@ -200,5 +283,6 @@ __all__ = [
     "UNIT_CIRCLE_TOL",
     "Before",
     "RationalFilter",
+    "apply_rows",
     "inverse_of",
 ]

@@ -21,6 +21,7 @@ constant to itself at the edges.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,8 +70,16 @@ class ZeroPhaseLowPass:
             ],
             axis=-1,
         )
-        y = signal.sosfiltfilt(self.sos, padded, axis=-1, padtype=None)
-        return np.asarray(y[..., self.pad : self.pad + x.shape[-1]], dtype=float)
+        # sosfiltfilt(padtype=None) step by step, with the steady state computed once
+        zi = self._unit_state.reshape((self.sos.shape[0],) + (1,) * (padded.ndim - 1) + (2,))
+        y, _ = signal.sosfilt(self.sos, padded, axis=-1, zi=zi * padded[..., :1])
+        y, _ = signal.sosfilt(self.sos, y[..., ::-1], axis=-1, zi=zi * y[..., -1:])
+        return np.asarray(y[..., ::-1][..., self.pad : self.pad + x.shape[-1]], dtype=float)
+
+    @cached_property
+    def _unit_state(self) -> FloatArray:
+        """Q1's state (n_sections, 2) in steady state for a constant input of 1."""
+        return np.asarray(signal.sosfilt_zi(self.sos), dtype=float)
 
     def frequency_response(self, freq_hz: FloatArray) -> FloatArray:
         """``Q(exp(j 2 pi f dt)) = |Q1|^2`` (real) at the given frequencies [Hz]."""

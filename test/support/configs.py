@@ -18,8 +18,9 @@ def short_config(
     *,
     duration: float = 0.6,
     name: str = "hilc.yaml",
+    base: Path = CONFIG,
 ) -> Path:
-    """config/hilc.yaml with a short trial, and ``sections`` merged in.
+    """config/hilc.yaml (or ``base``) with a short trial, and ``sections`` merged in.
 
     One +0.1 rad move at 0.05 s (the planner ends it at 0.45 s, then a dwell), the
     learner's start ramp shortened to end before the move and a shorter extension.
@@ -34,6 +35,8 @@ def short_config(
         Trial length [s].
     name
         The file's name.
+    base
+        The parameter file to start from (e.g. config/arm6.yaml).
     """
     changes: dict[str, Mapping[str, Any]] = {
         "/**": {
@@ -41,6 +44,6 @@ def short_config(
         },
         "learner": {"ilc": {"start_ramp": 0.04, "extension": 300}},
     }
-    file = ParameterFile.read(CONFIG).updated(changes).updated(sections or {})
+    file = ParameterFile.read(base).updated(changes).updated(sections or {})
     directory.mkdir(parents=True, exist_ok=True)
     return file.write(directory / name)

@@ -1,13 +1,14 @@
 """Benchmark: one between-trial learner update (both stages) against a lifted-matrix ILC.
 
 hilc's update (:func:`hilc_core.ilc.update`, RefILC(L)+TrqILC(L), 4,300 samples) is
-timed for 1 and 6 joints. The baseline is what a user would otherwise write from a
-textbook: lifted (N x N) matrices of the nominal models' impulse responses and a
-norm-optimal learning gain ``L = (G^T G + rho I)^-1 G^T`` (the plain inverse of the lifted
-P̂lu is numerically singular: its ZOH zero at -4.3 makes G^-1 grow like 4.3^N), applied
-to the same trial for both stages, with the same zero-phase Q. The baseline's matrix
-factorization is done once outside the timed update (its cost is reported separately),
-which favours the baseline.
+timed for 1 and 6 joints, alternately, with their ratio (issue 15: at most 2). The
+baseline is what a user would otherwise write from a textbook: lifted (N x N) matrices
+of the nominal models' impulse responses and a norm-optimal learning gain
+``L = (G^T G + rho I)^-1 G^T`` (the plain inverse of the lifted P̂lu is numerically
+singular: its ZOH zero at -4.3 makes G^-1 grow like 4.3^N), applied to the same trial
+for both stages, with the same zero-phase Q. The baseline's matrix factorization is done
+once outside the timed update (its cost is reported separately), which favours the
+baseline.
 
 Run: ``.venv/bin/python bench/bench_learner.py [--repeats 20] [--out bench/learner.json]``.
 """
@@ -106,19 +107,38 @@ class LiftedILC:
 
 
 def run(repeats: int) -> dict[str, Any]:
-    """Time hilc's update for 1 and 6 joints and the lifted baseline for 1 joint."""
+    """Time hilc's update for 1 and 6 joints and the lifted baseline for 1 joint.
+
+    The 1- and 6-joint updates are timed alternately (1, 6, 1, 6, ...), so that the
+    machine's drift (other jobs, clock changes) falls on both alike and their ratio is
+    of the same moments.
+    """
     results: dict[str, Any] = {}
+    calls = {}
     for n_joints in (1, 6):
         common = _common(n_joints)
         learner = make_learner(common, ILCParams(setting="refilc_l+trqilc_l"))
-        state = initial_state(learner)
-        trial = _trial(common, seed=n_joints)
-        median, times = _median_ms(functools.partial(update, trial, state, learner), repeats)
+        calls[n_joints] = functools.partial(
+            update, _trial(common, seed=n_joints), initial_state(learner), learner
+        )
+        calls[n_joints]()  # warm-up (imports, caches)
+    paired: dict[int, list[float]] = {1: [], 6: []}
+    for _ in range(repeats):
+        for n_joints, fn in calls.items():
+            t0 = time.perf_counter()
+            fn()
+            paired[n_joints].append(1e3 * (time.perf_counter() - t0))
+    for n_joints, values in paired.items():
         results[f"hilc_update_{n_joints}_joint_ms"] = {
-            "median": median,
-            "min": min(times),
-            "max": max(times),
+            "median": statistics.median(values),
+            "min": min(values),
+            "max": max(values),
         }
+    ratios = [six / one for one, six in zip(paired[1], paired[6], strict=True)]
+    results["ratio_6_over_1_joint"] = {
+        "of_medians": statistics.median(paired[6]) / statistics.median(paired[1]),
+        "median_of_pairs": statistics.median(ratios),
+    }
     common = _common(1)
     lifted = LiftedILC(common)
     trial = _trial(common, seed=1)
@@ -136,8 +156,10 @@ def run(repeats: int) -> dict[str, Any]:
     results["goals"] = {
         "hilc_update_1_joint_ms_max": 20.0,
         "hilc_update_6_joint_ms_max": 100.0,
+        "ratio_6_over_1_joint_max": 2.0,
         "met": results["hilc_update_1_joint_ms"]["median"] <= 20.0
         and results["hilc_update_6_joint_ms"]["median"] <= 100.0,
+        "ratio_met": results["ratio_6_over_1_joint"]["of_medians"] <= 2.0,
     }
     return results
 
@@ -158,6 +180,8 @@ def main() -> int:
     print(f"{'learner update (both stages, 4300 samples)':48s} {'median ms':>10s}")
     print(f"{'hilc, 1 joint (goal <= 20 ms)':48s} {h1:10.2f}")
     print(f"{'hilc, 6 joints (goal <= 100 ms)':48s} {h6:10.2f}")
+    ratio = results["ratio_6_over_1_joint"]["of_medians"]
+    print(f"{'hilc, 6 joints / 1 joint, same run (goal <= 2)':48s} {ratio:10.2f}")
     print(f"{'lifted N x N baseline, 1 joint':48s} {lb:10.2f}  ({lb / h1:.1f}x hilc)")
     print(f"{'lifted baseline setup (once)':48s} {results['lifted_setup_1_joint_ms']:10.0f}")
     return 0

@@ -357,6 +357,97 @@ def _match(
     return {"method": method, "rtol": RTOLS[-1], "matched": False, "tried": tried}
 
 
+#: numpy calls per substep of the leanest batched (one array over the joints) form of
+#: the ETD2 step we could write: the end-of-substep inputs 19 (sin and cos in one call 1,
+#: times omega 1, the Stribeck curve at the midpoint and end speeds 6, the exact bristle
+#: update 8, r_z 1, spring rig 2), the start inputs 11 (2 + 7 + 2), the write-back 1 and
+#: two matrix-vector products (predictor with every pre-activation, corrector with the
+#: next substep's), the joints' matrices block-diagonal.
+FLOOR_CALLS_PER_SUBSTEP = 31
+FLOOR_MATMULS_PER_SUBSTEP = 2
+#: numpy calls per sample outside the substeps (torque in, the motor disturbance at the
+#: substep times, the state out).
+FLOOR_CALLS_PER_SAMPLE = 8
+
+
+def batched_numpy_floor(n_joints: int, substeps: int, n_samples: int) -> float:
+    """Wall time [s] of a trial's numpy calls alone in a batched simulator: a lower bound.
+
+    Runs exactly the calls a batched step needs (:data:`FLOOR_CALLS_PER_SUBSTEP`,
+    :data:`FLOOR_MATMULS_PER_SUBSTEP`, :data:`FLOOR_CALLS_PER_SAMPLE`) on arrays of the
+    joints' size, preallocated and written in place, with no Python arithmetic, no
+    quantization and no readings: any batched-numpy simulator of this scheme costs at
+    least this. (Each numpy call costs about 0.3-0.5 us whatever the size of a 6-element
+    array; the scalar kernel's float operation about 0.02 us, so six joints of floats
+    cost about what the batched calls do.)
+    """
+    a = np.linspace(0.1, 1.0, 2 * n_joints)
+    b = np.linspace(1.0, 2.0, 2 * n_joints)
+    out = np.empty(2 * n_joints)
+    rows_in, rows_out = 20 * n_joints, 15 * n_joints
+    m = np.linspace(0.0, 1.0, rows_in * rows_out).reshape(rows_out, rows_in)
+    v = np.linspace(0.0, 1.0, rows_in)
+    y = np.empty(rows_out)
+    multiply, matmul = np.multiply, np.matmul
+    calls = range(FLOOR_CALLS_PER_SUBSTEP)
+    mats = range(FLOOR_MATMULS_PER_SUBSTEP)
+    per_sample = range(FLOOR_CALLS_PER_SAMPLE)
+    steps = range(substeps)
+    t0 = time.perf_counter()
+    for _ in range(n_samples):
+        for _ in per_sample:
+            multiply(a, b, out=out)
+        for _ in steps:
+            for _ in calls:
+                multiply(a, b, out=out)
+            for _ in mats:
+                matmul(m, v, out=y)
+    return time.perf_counter() - t0
+
+
+def same_run(data: dict[str, Any], repeats: int) -> dict[str, Any]:
+    """1 and 6 joints timed alternately (closed loop, open loop), with their ratios.
+
+    Alternating puts the machine's drift on both alike, so the ratios compare figures
+    of the same moments; the batched-numpy floor is timed in the same rounds.
+    """
+    scenarios = {n: scenario(with_joints(data, n)) for n in (1, 6)}
+    duration = scenarios[1].common.n_samples * scenarios[1].common.dt
+    plants = {n: sc.simulator() for n, sc in scenarios.items()}
+    controllers = {n: sc.controller() for n, sc in scenarios.items()}
+
+    def closed(n: int) -> Any:
+        sc = scenarios[n]
+        return run_trial(plants[n], controllers[n], sc.feedforward, seed=sc.sim.seed)
+
+    torques = {n: closed(n).data.torque for n in scenarios}  # also the warm-up
+    times: dict[str, list[float]] = {}
+    for _ in range(repeats):
+        for n in scenarios:
+            for kind, fn in (
+                ("closed", lambda n=n: closed(n)),
+                ("open", lambda n=n: plants[n].simulate(torques[n])),
+            ):
+                t0 = time.perf_counter()
+                fn()
+                times.setdefault(f"{kind}_{n}", []).append(time.perf_counter() - t0)
+        sc6 = scenarios[6]
+        times.setdefault("floor_6", []).append(
+            batched_numpy_floor(6, sc6.sim.substeps, sc6.common.n_samples)
+        )
+    rtf = {k: duration / statistics.median(v) for k, v in times.items()}
+    return {
+        "repeats": repeats,
+        "wall_s": {k: summary(v) for k, v in times.items()},
+        "rtf": rtf,
+        "closed_loop_ratio_1_over_6": rtf["closed_1"] / rtf["closed_6"],
+        "open_loop_ratio_1_over_6": rtf["open_1"] / rtf["open_6"],
+        "batched_numpy_floor_6_rtf": rtf["floor_6"],
+        "goal_closed_loop_6_rtf_min": 20.0,
+        "closed_loop_6_met": rtf["closed_6"] >= 20.0,
+    }
+
+
 def run(quick: bool = False) -> dict[str, Any]:
     """Measure the simulator and the solve_ivp baseline for 1 and 6 joints.
 
@@ -461,6 +552,7 @@ def run(quick: bool = False) -> dict[str, Any]:
             ivp_times
         ) / statistics.median(opened)
         results["joints"][str(n_joints)] = entry
+    results["same_run"] = same_run(data, sim_repeats)
     one = results["joints"]["1"]
     results["goals"] = {
         "open_loop_rtf_1_joint_min": 20.0,
@@ -489,6 +581,13 @@ def main() -> int:
             f"slower); errors [counts] joint_sim {e['joint_sim_error']['max']:.3g}, "
             f"solve_ivp {ivp['error']['max']:.3g}"
         )
+    same = results["same_run"]
+    rtf = same["rtf"]
+    print(
+        f"same run, alternating: closed loop 1 joint {rtf['closed_1']:.1f}x, 6 joints "
+        f"{rtf['closed_6']:.1f}x (goal >= 20); open loop {rtf['open_1']:.1f}x, "
+        f"{rtf['open_6']:.1f}x; batched-numpy floor, 6 joints {rtf['floor_6']:.1f}x"
+    )
     return 0
 
 

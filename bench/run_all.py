@@ -16,9 +16,11 @@ or the first of a few candidates (from the process id) in which no other node is
 Sections (``--only`` selects some):
 
 1. ``learner``: ``bench_learner.run()``, hilc's update (both stages, 4300 samples) for 1
-   and 6 joints against a textbook lifted-matrix ILC.
+   and 6 joints against a textbook lifted-matrix ILC; ``ratio_6_over_1_joint`` from the
+   two timed alternately.
 2. ``simulator``: ``bench_simulator.run()``, JointSimulator in closed and open loop, 1 and
-   6 joints, against ``solve_ivp`` on the same equations at matched accuracy.
+   6 joints, against ``solve_ivp`` on the same equations at matched accuracy;
+   ``same_run``: 1 and 6 joints timed alternately, with the batched-numpy floor.
 3. ``ros_lockstep``: ``bench_ros.run()``, lockstep trials through the joint_sim and
    controller nodes against the raw rclpy round-trip rate.
 4. ``realtime``: ``bench_realtime.run()``, joint_sim and the controller in real time
@@ -210,6 +212,13 @@ def goals(sections: dict[str, Any]) -> list[dict[str, Any]]:
             "<=",
         ),
         (
+            "learner update, 6 joints / 1 joint (same run)",
+            "learner",
+            lambda s: s["ratio_6_over_1_joint"]["of_medians"],
+            2.0,
+            "<=",
+        ),
+        (
             "simulator, 1 joint, open loop [x real time]",
             "simulator",
             lambda s: s["joints"]["1"]["open_loop_rtf"],
@@ -220,6 +229,13 @@ def goals(sections: dict[str, Any]) -> list[dict[str, Any]]:
             "simulator, 1 joint, closed loop [x real time]",
             "simulator",
             lambda s: s["joints"]["1"]["closed_loop_rtf"],
+            20.0,
+            ">=",
+        ),
+        (
+            "simulator, 6 joints, closed loop, same run [x real time]",
+            "simulator",
+            lambda s: s["same_run"]["rtf"]["closed_6"],
             20.0,
             ">=",
         ),
@@ -310,6 +326,8 @@ def table(results: dict[str, Any]) -> str:
                 mark("learner update, 6 joints [ms]"),
             )
         )
+        name = "learner update, 6 joints / 1 joint (same run)"
+        rows.append((name, le["ratio_6_over_1_joint"]["of_medians"], None, None, mark(name)))
     if "simulator" in s:
         for n, e in s["simulator"]["joints"].items():
             ivp = e["solve_ivp"]
@@ -336,6 +354,49 @@ def table(results: dict[str, Any]) -> str:
                     f"  error [encoder counts] (solve_ivp {ivp['method']} rtol {ivp['rtol']:g})",
                     e["joint_sim_error"]["max"],
                     ivp["error"]["max"],
+                    None,
+                    "",
+                )
+            )
+        same = s["simulator"].get("same_run")
+        if same is not None:
+            rtf = same["rtf"]
+            name = "simulator, 6 joints, closed loop, same run [x real time]"
+            rows.append(
+                (
+                    "simulator, same run: 1 joint, closed loop [x real time]",
+                    rtf["closed_1"],
+                    None,
+                    None,
+                    "",
+                )
+            )
+            rows.append(
+                (name, rtf["closed_6"], None, rtf["closed_1"] / rtf["closed_6"], mark(name))
+            )
+            rows.append(
+                (
+                    "simulator, same run: 1 joint, open loop [x real time]",
+                    rtf["open_1"],
+                    None,
+                    None,
+                    "",
+                )
+            )
+            rows.append(
+                (
+                    "simulator, same run: 6 joints, open loop [x real time]",
+                    rtf["open_6"],
+                    None,
+                    rtf["open_1"] / rtf["open_6"],
+                    "",
+                )
+            )
+            rows.append(
+                (
+                    "  batched-numpy floor, 6 joints [x real time]",
+                    rtf["floor_6"],
+                    None,
                     None,
                     "",
                 )

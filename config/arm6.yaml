@@ -104,4 +104,5 @@ learner:
       q_cutoff_hz: 30.0
       q_order: 4
       start_ramp: 0.2
-      gain_scope: joint                # each joint's gains from its own e_p (see docs)
+      gain_scope: joint                # each joint's gains from its own e_p; trial (eq. 32's sum
+                                       # over the joints) would couple the joints' learning

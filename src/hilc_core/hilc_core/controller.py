@@ -10,16 +10,26 @@ derivative ``s -> (1 - z^-1)/T`` (backward difference), the integral ``1/s -> T/
 One implementation serves the 1 kHz node (:meth:`FeedbackController.step`, sample by
 sample, explicit state) and offline trials (the same :meth:`step` in a loop, or
 :meth:`transfer_function` for frequency-domain analysis).
+
+Any other controller (an identified or a filtered PID, a lead-lag, ...) is a
+:class:`LTIController`: any discrete (or continuous, discretized) python-control LTI
+object per joint, stepped as a state-space recursion. Both satisfy :class:`Controller`,
+what the node and the runner step; :func:`make_controller` builds the one a
+configuration describes.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import control as ct
 import numpy as np
 from numpy.typing import NDArray
 
+from .config import ConfigError
 from .params import FeedbackParams
 from .types import FloatArray
 
@@ -123,8 +133,210 @@ def continuous_transfer_function(params: FeedbackParams, joint: int = 0) -> ct.T
     return ct.tf([kv, kv * kp + ki, ki * kp], [1.0, 0.0])
 
 
+class Controller(Protocol):
+    """What the controller node and the offline runner step: any discrete C(z) per joint.
+
+    :class:`FeedbackController` (the paper's cascade) and :class:`LTIController` (any
+    discrete LTI system) both satisfy it.
+    """
+
+    dt: float
+    limit: FloatArray
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joints."""
+        ...
+
+    def reset(self) -> None:
+        """Zero state: the joint at rest with no error (start of a trial)."""
+        ...
+
+    def step(self, error: NDArray[np.float64]) -> FloatArray:
+        """One sample: motor position error [rad] -> feedback torque [N m] (unlimited)."""
+        ...
+
+    def limit_torque(self, torque: NDArray[np.float64]) -> FloatArray:
+        """Clip a total torque command to ``+-limit`` [N m]."""
+        ...
+
+    def transfer_function(self, joint: int = 0) -> ct.TransferFunction:
+        """C(z) of one joint as a python-control discrete transfer function."""
+        ...
+
+
+def _discrete(sys: ct.LTI, dt: float, method: str, what: str) -> ct.StateSpace:
+    """A SISO controller as a discrete state-space system at ``dt``."""
+    if not isinstance(sys, ct.LTI):
+        raise ConfigError(
+            f"{what}: expected a python-control LTI object (control.tf or control.ss), "
+            f"got {type(sys).__name__}"
+        )
+    if sys.ninputs != 1 or sys.noutputs != 1:
+        raise ConfigError(
+            f"{what}: expected a SISO controller (motor position error -> torque), got "
+            f"{sys.ninputs} input(s) and {sys.noutputs} output(s)"
+        )
+    if isinstance(sys, ct.TransferFunction):
+        num = np.trim_zeros(np.asarray(sys.num_list[0][0], dtype=float), "f")
+        den = np.trim_zeros(np.asarray(sys.den_list[0][0], dtype=float), "f")
+        if len(num) > len(den):
+            raise ConfigError(
+                f"{what}: expected a proper controller (numerator degree <= denominator "
+                f"degree), got degrees {len(num) - 1} and {len(den) - 1}"
+            )
+    if sys.isctime():
+        sys = ct.c2d(sys, dt, method=method)
+    elif sys.dt is not True and not math.isclose(float(sys.dt), dt, rel_tol=1e-9):
+        raise ConfigError(
+            f"{what}: expected a discrete controller with the sample time dt = {dt:g} s (or "
+            f"a continuous one, discretized by {method}), got dt = {sys.dt!r}"
+        )
+    ss = ct.ss(sys)
+    if not np.isfinite(np.concatenate([np.ravel(ss.A), np.ravel(ss.B), np.ravel(ss.C)])).all():
+        raise ConfigError(f"{what}: expected finite state-space matrices")
+    return ss
+
+
+class LTIController:
+    """Any discrete LTI controller C(z) per joint, stepped as a state-space recursion.
+
+    ``x_{k+1} = A x_k + B e_k``, ``u_k = C x_k + D e_k`` with ``e = qmd_bar - q_m`` [rad]
+    and ``u`` the feedback torque [N m]. The joints' realizations are stacked, padded with
+    zero states to the largest order, so that one batched product steps them all; every
+    buffer is allocated here, none per sample (:meth:`step` is the 1 kHz hot path of the
+    controller node).
+
+    Parameters
+    ----------
+    systems
+        One python-control LTI object per joint (or one for every joint): discrete at
+        ``dt``, or continuous and discretized by ``method``.
+    dt
+        Sample time [s].
+    limit
+        Output limit per joint (or one for all) [N m]; default none (infinite).
+    method
+        ``control.c2d`` method for continuous systems (default ``"tustin"``, which keeps
+        a stable controller stable and its integrators at ``z = 1``).
+    n_joints
+        Number of joints when one system serves them all (default: ``len(systems)``).
+
+    Raises
+    ------
+    ConfigError
+        If a system is not SISO, not proper, discrete with another sample time, or the
+        numbers of systems, limits and joints disagree.
+    """
+
+    def __init__(
+        self,
+        systems: ct.LTI | Sequence[ct.LTI],
+        dt: float,
+        limit: float | Sequence[float] | None = None,
+        method: str = "tustin",
+        n_joints: int | None = None,
+    ) -> None:
+        given = [systems] if isinstance(systems, ct.LTI) else list(systems)
+        n = len(given) if n_joints is None else n_joints
+        if len(given) == 1 and n > 1:
+            given = given * n
+        if len(given) != n or n < 1:
+            raise ConfigError(
+                f"controller: expected one system per joint ({n}) or one for all, got {len(given)}"
+            )
+        self.dt = float(dt)
+        realized = [_discrete(s, dt, method, f"controller[{j}]") for j, s in enumerate(given)]
+        order = max(int(r.nstates) for r in realized)
+        self._a = np.zeros((n, order, order))
+        self._b = np.zeros((n, order))
+        self._c = np.zeros((n, order))
+        self._d = np.zeros(n)
+        for j, r in enumerate(realized):
+            k = int(r.nstates)
+            self._a[j, :k, :k] = r.A
+            self._b[j, :k] = np.ravel(r.B)
+            self._c[j, :k] = np.ravel(r.C)
+            self._d[j] = float(np.ravel(r.D)[0])
+        self._tf = [ct.tf(r) for r in realized]
+        limits = np.broadcast_to(
+            np.asarray(np.inf if limit is None else limit, dtype=float), (n,)
+        ).copy()
+        if np.any(np.isnan(limits)) or np.any(limits < 0.0):
+            raise ConfigError(f"controller limit: expected values >= 0 [N m], got {limits}")
+        self.limit: FloatArray = limits
+        self._x = np.zeros((n, order))
+        self._next = np.zeros((n, order))
+        self._be = np.zeros((n, order))
+        self._u = np.zeros(n)
+        self._du = np.zeros(n)
+
+    @classmethod
+    def from_params(cls, params: FeedbackParams, dt: float, n_joints: int) -> LTIController:
+        """The ``feedback`` configuration's ``num``/``den`` (form ``lti``), one C for all joints."""
+        if len(params.num) == 0 or len(params.den) == 0:
+            raise ConfigError(
+                "feedback.num, feedback.den: expected the coefficients of C (form lti), "
+                f"got num {list(params.num)} and den {list(params.den)}"
+            )
+        sys = ct.tf(list(params.num), list(params.den), None if params.continuous else dt)
+        return cls(sys, dt, params.torque_limit, params.method, n_joints)
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joints."""
+        return int(self._d.shape[0])
+
+    @property
+    def order(self) -> int:
+        """States per joint (the largest joint's)."""
+        return int(self._x.shape[1])
+
+    def reset(self) -> None:
+        """Zero state: the joint at rest with no error (start of a trial)."""
+        self._x.fill(0.0)
+
+    def step(self, error: NDArray[np.float64]) -> FloatArray:
+        """One sample: motor position error [rad] -> feedback torque [N m] (unlimited).
+
+        The returned array is reused by the next call: copy it to keep it.
+        """
+        np.einsum("jk,jk->j", self._c, self._x, out=self._u)
+        np.multiply(self._d, error, out=self._du)
+        self._u += self._du
+        np.einsum("jkl,jl->jk", self._a, self._x, out=self._next)
+        np.multiply(self._b, np.reshape(error, (-1, 1)), out=self._be)
+        self._next += self._be
+        self._x, self._next = self._next, self._x
+        return self._u
+
+    def limit_torque(self, torque: NDArray[np.float64]) -> FloatArray:
+        """Clip a total torque command to ``+-limit`` [N m]."""
+        return np.clip(torque, -self.limit, self.limit)
+
+    def transfer_function(self, joint: int = 0) -> ct.TransferFunction:
+        """C(z) of one joint as a python-control discrete transfer function."""
+        return self._tf[joint]
+
+
+def make_controller(params: FeedbackParams, dt: float, n_joints: int | None = None) -> Controller:
+    """The controller the ``feedback`` configuration describes, for the node and offline.
+
+    ``form: cascade`` (the default): the paper's ``(kv + ki/s)(s + kp)`` by Euler
+    (:class:`FeedbackController`); ``form: lti``: the transfer function ``num/den``
+    (:class:`LTIController`), the same for every joint.
+    """
+    n = len(params.torque_limit) if n_joints is None else n_joints
+    if params.form == "lti":
+        return LTIController.from_params(params, dt, n)
+    return FeedbackController.from_params(params, dt)
+
+
 __all__ = [
+    "Controller",
     "FeedbackController",
+    "LTIController",
     "coefficients",
     "continuous_transfer_function",
+    "make_controller",
 ]

@@ -57,7 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize
 
-from .controller import FeedbackController
+from .controller import Controller, make_controller
 from .ilc import ILCParams, Setting, Variant, parse_setting
 from .models import JointModels, joint_models, perturbed, sign_corners
 from .params import DYNAMIC_PARAMETERS, CommonParams, FeedbackParams, ModelParams
@@ -179,7 +179,17 @@ def make_loop(model: ModelParams, feedback: FeedbackParams, dt: float, joint: in
         The models, C(z) and the closed loop's largest pole radius.
     """
     models = joint_models(model, dt, joint)
-    c_tf = FeedbackController.from_params(feedback, dt).transfer_function(joint)
+    c_tf = make_controller(feedback, dt).transfer_function(joint)
+    return Loop(models, c_tf, _closed_loop_radius(c_tf, models.pmu.tf()))
+
+
+def lti_loop(models: JointModels, controller: Controller, joint: int = 0) -> Loop:
+    """The loop of user models (e.g. :meth:`JointModels.from_lti`) under any controller.
+
+    The same :class:`Loop` as :func:`make_loop` builds from parameters, for
+    :func:`beta_curves` with models and controllers given as LTI objects.
+    """
+    c_tf = controller.transfer_function(joint)
     return Loop(models, c_tf, _closed_loop_radius(c_tf, models.pmu.tf()))
 
 
@@ -584,6 +594,7 @@ __all__ = [
     "beta_curves",
     "default_frequencies",
     "loop_response",
+    "lti_loop",
     "make_loop",
     "setting_beta",
     "uncertainty_analysis",

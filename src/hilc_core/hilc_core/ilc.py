@@ -35,18 +35,19 @@ Numerical choices (each addresses a pitfall of SCENARIO.md):
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .config import ConfigError, param
 from .inversion import RationalFilter, inverse_of
-from .models import joint_models
+from .models import JointModels, nominal_models
 from .params import CommonParams, ModelParams
 from .qfilter import ZeroPhaseLowPass, check_rolloff, design_q
-from .trajectory import desired_load
+from .trajectory import desired_trajectory, prepare_reference, reference_array
 from .types import FloatArray
 
 Variant = Literal["L", "M"]
@@ -136,7 +137,9 @@ class ILCParams:
     )
     gain_scope: str = param(
         "trial",
-        "hybrid gains from the norm over all joints (trial, as eq. 32) or per joint (joint)",
+        "hybrid gains from the norm over all joints (trial, as eq. 32's sum over outputs: "
+        "the joints couple, each joint's gains depend on every joint's error) or per joint "
+        "(joint: each joint learns as it would alone)",
         choices=("trial", "joint"),
     )
 
@@ -189,6 +192,9 @@ class Learner:
         The hybrid gain rule.
     gain_scope
         ``"trial"`` (one gain from all joints) or ``"joint"``.
+    lead_in
+        Samples at rest prepended to the user's trajectory (the user's ``t = 0`` is this
+        sample of the trial; :func:`hilc_core.trajectory.prepare_reference`).
     """
 
     setting: Setting
@@ -205,6 +211,7 @@ class Learner:
     window: FloatArray
     gain_rule: GainRule = field(default=paper_gains)
     gain_scope: str = "trial"
+    lead_in: int = 0
 
     @property
     def n_joints(self) -> int:
@@ -231,6 +238,12 @@ def make_learner(
     ilc: ILCParams,
     model: ModelParams | None = None,
     gain_rule: GainRule = paper_gains,
+    *,
+    models: Sequence[JointModels] | None = None,
+    reference: ArrayLike | None = None,
+    q: ZeroPhaseLowPass | None = None,
+    pre_actuation: str | None = None,
+    rolloff: str = "error",
 ) -> Learner:
     """Precompute the learner for a configuration.
 
@@ -244,27 +257,59 @@ def make_learner(
         Nominal model to use instead of ``common.model`` (e.g. one 15 % off).
     gain_rule
         The hybrid gain rule (eqs. 32-33 by default).
+    models
+        The discrete nominal P̂mu, P̂lu per joint, e.g. from transfer functions
+        (:meth:`~hilc_core.models.JointModels.from_lti`), instead of the physical ones.
+    reference
+        The desired load trajectory [rad] at the sample times, ``(n_joints, n)`` or
+        ``(n,)``, instead of the configured one (the planner, or ``trajectory.csv_path``);
+        its length sets the trial's.
+    q
+        The Q filter (:func:`~hilc_core.qfilter.zero_phase` or
+        :func:`~hilc_core.qfilter.design_q`) instead of ``ilc.q_cutoff_hz``/``q_order``.
+    pre_actuation
+        ``"refuse"`` or ``"lead_in"`` for a trajectory that does not start at rest
+        (:func:`~hilc_core.trajectory.prepare_reference`); default
+        ``common.trajectory.pre_actuation``.
+    rolloff
+        What a Q that does not roll off faster than the inverses grow does
+        (:func:`~hilc_core.qfilter.check_rolloff`): ``"error"``, ``"warn"`` or ``"off"``.
 
     Raises
     ------
     ConfigError
-        If the Q filter does not roll off faster than the inverted models grow.
+        If the Q filter does not roll off faster than the inverted models grow (with
+        ``rolloff="error"``), or the trajectory is invalid or needs pre-actuation that is
+        refused.
     """
     setting = parse_setting(ilc.setting)
-    model = common.model if model is None else model
-    dt, n = common.dt, common.n_samples
-    n_ext = n + ilc.extension
-    models = [joint_models(model, dt, j) for j in range(common.n_joints)]
-    q = design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
+    dt = common.dt
+    if models is None:
+        models = nominal_models(common, model)
+    if len(models) != common.n_joints:
+        raise ConfigError(f"models: expected {common.n_joints} (one per joint), got {len(models)}")
+    if q is None:
+        q = design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
     freqs = np.linspace(0.5, 0.5 / dt, 2000)
     for m in models:
         for inverted, what in ((m.plu, "P̂lu^-1"), (m.pmu, "P̂mu^-1")):
-            check_rolloff(q, 1.0 / np.abs(inverted.frequency_response(freqs)), freqs, what)
+            g = 1.0 / np.abs(inverted.frequency_response(freqs))
+            check_rolloff(q, g, freqs, what, rolloff)
+
+    f1 = tuple(RationalFilter.of_model(m.pmu) * inverse_of(m.plu) for m in models)
+    raw = desired_trajectory(common) if reference is None else reference
+    prepared = prepare_reference(
+        reference_array(raw, common.n_joints),
+        f1,
+        q,
+        common.trajectory.pre_actuation if pre_actuation is None else pre_actuation,
+    )
+    n = prepared.q_ld.shape[1]
+    n_ext = n + ilc.extension
+    q_ld = _extend(prepared.q_ld, n_ext)
+    q_md = _rows(f1, q_ld)
 
     pmu_inv = tuple(inverse_of(m.pmu) for m in models)
-    f1 = tuple(RationalFilter.of_model(m.pmu) * inverse_of(m.plu) for m in models)
-    q_ld = _extend(desired_load(common.trajectory, dt, common.n_joints), n_ext)
-    q_md = _rows(f1, q_ld)
 
     lr = None
     if setting.reference == "L":
@@ -299,6 +344,7 @@ def make_learner(
         window=window,
         gain_rule=gain_rule,
         gain_scope=ilc.gain_scope,
+        lead_in=prepared.lead_in,
     )
 
 

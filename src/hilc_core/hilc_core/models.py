@@ -11,6 +11,7 @@ the zeros, which ZOH sampling adds near and beyond ``z = -1``.
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -18,8 +19,11 @@ import control as ct
 import numpy as np
 
 from .config import ConfigError
-from .params import DYNAMIC_PARAMETERS, ModelParams
+from .params import DYNAMIC_PARAMETERS, CommonParams, ModelParams
 from .types import ComplexArray, FloatArray
+
+#: A zero this close to ``|z| = 1`` (relative) counts as on it.
+_ON_CIRCLE = 1e-9
 
 Output = Literal["motor", "load"]
 Input = Literal["torque", "load_torque"]
@@ -146,7 +150,11 @@ def discretize(sys: ct.StateSpace, dt: float) -> DiscreteModel:
     The gain is matched at one frequency away from every pole and zero, so it is exact up
     to rounding.
     """
-    sysd = ct.c2d(sys, dt, method="zoh")
+    return _zero_pole_gain(ct.c2d(sys, dt, method="zoh"), dt)
+
+
+def _zero_pole_gain(sysd: ct.LTI, dt: float) -> DiscreteModel:
+    """A discrete SISO system in zero-pole-gain form, its gain matched at one frequency."""
     poles = np.asarray(ct.poles(sysd), dtype=np.complex128)
     zeros = np.asarray(ct.zeros(sysd), dtype=np.complex128)
     # Zeros at infinity are reported as huge values by some solvers: drop them.
@@ -157,6 +165,75 @@ def discretize(sys: ct.StateSpace, dt: float) -> DiscreteModel:
     value = complex(sysd(np.exp(2j * np.pi * f0 * dt)))
     gain = value / complex(unit.frequency_response(np.array([f0]))[0])
     return DiscreteModel(zeros, poles, float(gain.real), delay, dt)
+
+
+def from_lti(sys: ct.LTI, dt: float, what: str = "model") -> DiscreteModel:
+    """A user's SISO model (python-control LTI object) as a discrete zero-pole-gain model.
+
+    Parameters
+    ----------
+    sys
+        A :class:`control.TransferFunction` or :class:`control.StateSpace`, one input (the
+        motor torque [N m]) and one output (an angle [rad]). Continuous-time systems are
+        discretized by ZOH at ``dt`` (as the plant is driven: the torque is held over each
+        sample), discrete ones must have the sample time ``dt`` (or an unspecified one,
+        ``dt=True``). For a stiff model (a wide range of inertias and stiffnesses, as the
+        paper's joint), give a state-space object: transfer-function coefficients lose
+        digits where the state-space form does not.
+    dt
+        Sample time [s].
+    what
+        The model's name in error messages (e.g. ``"pmu"``).
+
+    Returns
+    -------
+    DiscreteModel
+        Its zeros, poles, gain and delay (pole excess).
+
+    Raises
+    ------
+    ConfigError
+        If the system is not an LTI object, not SISO, not causal (more zeros than poles),
+        identically zero, or discrete with another sample time.
+    """
+    if not isinstance(sys, ct.LTI):
+        raise ConfigError(
+            f"{what}: expected a python-control LTI object (control.tf or control.ss), "
+            f"got {type(sys).__name__}"
+        )
+    if sys.ninputs != 1 or sys.noutputs != 1:
+        raise ConfigError(
+            f"{what}: expected a SISO system (torque -> angle), got {sys.ninputs} input(s) "
+            f"and {sys.noutputs} output(s)"
+        )
+    if sys.isctime():
+        sysd = ct.c2d(sys, dt, method="zoh")
+    else:
+        if sys.dt is not True and not math.isclose(float(sys.dt), dt, rel_tol=1e-9):
+            raise ConfigError(
+                f"{what}: expected a discrete system with the sample time dt = {dt:g} s (or a "
+                f"continuous one, discretized by ZOH), got dt = {sys.dt!r}"
+            )
+        sysd = sys
+    if isinstance(sysd, ct.TransferFunction):
+        num = np.trim_zeros(np.asarray(sysd.num_list[0][0], dtype=float), "f")
+        den = np.trim_zeros(np.asarray(sysd.den_list[0][0], dtype=float), "f")
+        if len(num) == 0:
+            raise ConfigError(f"{what}: expected a non-zero transfer function, got 0")
+        if len(num) > len(den):
+            raise ConfigError(
+                f"{what}: expected a causal model (no more zeros than poles), got "
+                f"{len(num) - 1} zero(s) and {len(den) - 1} pole(s)"
+            )
+    model = _zero_pole_gain(sysd, dt)
+    if model.delay < 0:
+        raise ConfigError(
+            f"{what}: expected a causal model (no more zeros than poles), got "
+            f"{len(model.zeros)} zero(s) and {len(model.poles)} pole(s)"
+        )
+    if not (math.isfinite(model.gain) and model.gain != 0.0):
+        raise ConfigError(f"{what}: expected a finite, non-zero gain, got {model.gain!r}")
+    return model
 
 
 @dataclass(frozen=True)
@@ -172,6 +249,29 @@ class JointModels:
     pmu: DiscreteModel
     plu: DiscreteModel
 
+    @classmethod
+    def from_lti(cls, pmu: ct.LTI, plu: ct.LTI, dt: float) -> JointModels:
+        """P̂mu and P̂lu given as python-control LTI objects (see :func:`from_lti`).
+
+        Instead of the physical parameters of eqs. 34-40, e.g. transfer functions
+        identified from data; the learner inverts them as it inverts the physical ones.
+
+        Raises
+        ------
+        ConfigError
+            As :func:`from_lti`, and if either model has a zero on the unit circle (its
+            inverse, which F1, F2 and the learning filters need, would not decay).
+        """
+        models = cls(from_lti(pmu, dt, "pmu"), from_lti(plu, dt, "plu"))
+        for name, m in (("pmu", models.pmu), ("plu", models.plu)):
+            on_circle = m.zeros[np.abs(np.abs(m.zeros) - 1.0) <= _ON_CIRCLE]
+            if len(on_circle):
+                raise ConfigError(
+                    f"{name}: expected no zero on the unit circle (its inverse would not "
+                    f"decay), got a zero at z = {complex(on_circle[0]):.6g}"
+                )
+        return models
+
 
 def joint_models(params: ModelParams, dt: float, joint: int = 0) -> JointModels:
     """ZOH-discretized Pmu and Plu (eqs. 34-35) of one joint."""
@@ -180,6 +280,24 @@ def joint_models(params: ModelParams, dt: float, joint: int = 0) -> JointModels:
         pmu=discretize(sys[0, 0], dt),
         plu=discretize(sys[1, 0], dt),
     )
+
+
+def nominal_models(common: CommonParams, model: ModelParams | None = None) -> list[JointModels]:
+    """The discrete nominal models of every joint that a configuration describes.
+
+    ``model`` (default ``common.model``, the physical parameters of eqs. 34-40), unless
+    ``common.model_lti`` gives transfer functions (then the same for every joint) and no
+    ``model`` is passed.
+    """
+    lti = common.model_lti
+    if model is None and lti.given:
+        dt_tf = None if lti.continuous else common.dt
+        pmu = ct.tf(list(lti.pmu_num), list(lti.pmu_den), dt_tf)
+        plu = ct.tf(list(lti.plu_num), list(lti.plu_den), dt_tf)
+        one = JointModels.from_lti(pmu, plu, common.dt)
+        return [one] * common.n_joints
+    params = common.model if model is None else model
+    return [joint_models(params, common.dt, j) for j in range(common.n_joints)]
 
 
 def perturbed(params: ModelParams, magnitude: float, direction: dict[str, float]) -> ModelParams:
@@ -243,7 +361,9 @@ __all__ = [
     "JointModels",
     "Output",
     "discretize",
+    "from_lti",
     "joint_models",
+    "nominal_models",
     "perturbed",
     "resonances",
     "sign_corners",

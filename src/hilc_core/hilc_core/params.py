@@ -90,10 +90,13 @@ DYNAMIC_PARAMETERS = ("jm", "jl", "kj", "dj", "dm", "dl")
 
 @dataclass(frozen=True)
 class FeedbackParams:
-    """Motor-side cascade C(s) = (kv + ki/s)(s + kp) [P]: P position loop, PI velocity loop.
+    """The motor-side feedback C acting on the motor position error e = qmd_bar - qm [rad].
 
-    Acting on the motor position error e = qmd_bar - qm [rad], it gives the torque
-    u_fb = kv (e' + kp e) + ki (e + kp * integral(e)) [N m].
+    ``form: cascade`` (the default, [P]): C(s) = (kv + ki/s)(s + kp), a P position loop
+    around a PI velocity loop, u_fb = kv (e' + kp e) + ki (e + kp * integral(e)) [N m].
+    ``form: lti``: any transfer function ``num/den`` (in z at ``dt``, or in s with
+    ``continuous: true``), the same for every joint; see
+    :func:`hilc_core.controller.make_controller`.
     """
 
     kp: tuple[float, ...] = param([30.0], "position-loop gain kp [1/s]", lo=0.0, hi=1e5, min_len=1)
@@ -112,6 +115,24 @@ class FeedbackParams:
     torque_limit: tuple[float, ...] = param(
         [5.0], "controller output limit |u| <= torque_limit [N m] [E]", lo=0.0, min_len=1
     )
+    form: str = param(
+        "cascade",
+        "cascade: C(s) = (kv + ki/s)(s + kp) from kp, kv, ki; lti: the transfer function "
+        "num/den below (the same C for every joint)",
+        choices=("cascade", "lti"),
+    )
+    num: tuple[float, ...] = param(
+        [], "form lti: numerator of C, descending powers of z (or of s if continuous) [N m/rad]"
+    )
+    den: tuple[float, ...] = param([], "form lti: denominator of C, descending powers [-]")
+    continuous: bool = param(
+        False, "form lti: num/den are C(s), discretized at dt by the method below"
+    )
+    method: str = param(
+        "tustin",
+        "form lti, continuous: control.c2d method",
+        choices=("tustin", "zoh", "foh", "backward_diff", "euler", "bilinear"),
+    )
 
 
 @dataclass(frozen=True)
@@ -129,6 +150,19 @@ class TrajectoryParams:
     max_acceleration: float = param(5.0, "acceleration bound [rad/s^2]", lo=1e-9)
     max_jerk: float = param(100.0, "jerk bound [rad/s^3]", lo=1e-9)
     max_snap: float = param(2000.0, "snap bound [rad/s^4]", lo=1e-9)
+    source: str = param(
+        "planner",
+        "planner: the moves above; csv: the file csv_path (one column per joint [rad], "
+        "optional header with joint names and a t column [s])",
+        choices=("planner", "csv"),
+    )
+    csv_path: str = param("", "source csv: the trajectory file (relative: to the working dir)")
+    pre_actuation: str = param(
+        "refuse",
+        "a trajectory not at rest at its start: refuse (an error with the reason) or "
+        "lead_in (prepend samples at rest for F1's pre-actuation; the trial gets longer)",
+        choices=("refuse", "lead_in"),
+    )
 
     def __post_init__(self) -> None:
         if len(self.move_starts) != len(self.move_distances):
@@ -143,6 +177,26 @@ class TrajectoryParams:
 
 
 @dataclass(frozen=True)
+class NominalLTIParams:
+    """Nominal P̂mu and P̂lu as transfer functions instead of the physical ``model``.
+
+    Coefficients in descending powers of s (``continuous: true``, ZOH-discretized at dt)
+    or of z; the same models for every joint. Used when ``pmu_num`` is not empty.
+    """
+
+    pmu_num: tuple[float, ...] = param([], "numerator of P̂mu (torque -> motor angle) [rad/(N m)]")
+    pmu_den: tuple[float, ...] = param([], "denominator of P̂mu [-]")
+    plu_num: tuple[float, ...] = param([], "numerator of P̂lu (torque -> load angle) [rad/(N m)]")
+    plu_den: tuple[float, ...] = param([], "denominator of P̂lu [-]")
+    continuous: bool = param(True, "coefficients in s (true, ZOH at dt) or in z (false)")
+
+    @property
+    def given(self) -> bool:
+        """Whether the transfer functions replace the physical model."""
+        return len(self.pmu_num) > 0
+
+
+@dataclass(frozen=True)
 class CommonParams:
     """The ``/**`` section: what every node of the graph agrees on."""
 
@@ -151,6 +205,7 @@ class CommonParams:
     trajectory: TrajectoryParams = field(default_factory=TrajectoryParams)
     model: ModelParams = field(default_factory=ModelParams)
     feedback: FeedbackParams = field(default_factory=FeedbackParams)
+    model_lti: NominalLTIParams = field(default_factory=NominalLTIParams)
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
@@ -174,7 +229,12 @@ class CommonParams:
 
     @property
     def n_samples(self) -> int:
-        """Samples per trial, ``round(duration / dt)``."""
+        """Samples per trial: ``round(duration / dt)`` for the planner; for a CSV file its
+        samples, plus a lead-in if it needs one (:func:`hilc_core.trajectory.trial_length`)."""
+        if self.trajectory.source == "csv":
+            from .trajectory import trial_length  # the trajectory module needs this one
+
+            return trial_length(self)
         return round(self.trajectory.duration / self.dt)
 
 
@@ -248,6 +308,7 @@ __all__ = [
     "CommonParams",
     "FeedbackParams",
     "ModelParams",
+    "NominalLTIParams",
     "RealtimeParams",
     "TrajectoryParams",
     "node_config",

@@ -11,14 +11,15 @@ The nonlinear simulator ``joint_sim.plant.JointSimulator`` is a :class:`Plant`;
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import control as ct
 import numpy as np
 
-from .controller import FeedbackController
+from .controller import Controller, make_controller
 from .ilc import (
     Feedforward,
     Learner,
@@ -31,7 +32,7 @@ from .ilc import (
 from .metrics import TrialMetrics, trial_metrics
 from .models import state_space
 from .params import FeedbackParams, ModelParams
-from .types import FloatArray
+from .types import FloatArray, IntArray
 
 
 class Reading(Protocol):
@@ -135,6 +136,11 @@ class LinearPlant:
         return self._reading()
 
 
+class SaturationWarning(UserWarning):
+    """The torque limit clipped commands (issued once per run; the counts are in the
+    records and the metrics)."""
+
+
 @dataclass(frozen=True)
 class TrialRecord:
     """One closed-loop trial.
@@ -147,16 +153,19 @@ class TrialRecord:
         True load angle [rad] (simulation only), ``(n_joints, n_samples)``.
     feedforward
         The arrays the trial ran with.
+    torque_limited
+        Samples per joint where the limit clipped the command, shape ``(n_joints,)``.
     """
 
     data: TrialData
     true_load: FloatArray
     feedforward: Feedforward
+    torque_limited: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
 def run_trial(
     plant: Plant,
-    controller: FeedbackController,
+    controller: Controller,
     ff: Feedforward,
     seed: int | None = None,
 ) -> TrialRecord:
@@ -164,7 +173,9 @@ def run_trial(
 
     The reading at t_k is used for u_k (one sample of computation delay is not modelled,
     as in the lockstep node graph, which answers each sample with the torque for the same
-    stamp).
+    stamp). ``controller`` is any :class:`~hilc_core.controller.Controller`: the cascade
+    :class:`~hilc_core.controller.FeedbackController` or an
+    :class:`~hilc_core.controller.LTIController`.
     """
     n_joints, n = ff.motor_reference.shape
     motor = np.empty((n_joints, n))
@@ -182,7 +193,9 @@ def run_trial(
         )
         torque[:, k] = u
         reading = plant.step(u)
-    return TrialRecord(TrialData(ff.trial_id, motor, load, torque), true_load, ff)
+    # clipped samples sit exactly at the limit (an unclipped one there has measure zero)
+    limited = np.sum(np.abs(torque) >= controller.limit[:, None], axis=1)
+    return TrialRecord(TrialData(ff.trial_id, motor, load, torque), true_load, ff, limited)
 
 
 @dataclass(frozen=True)
@@ -197,7 +210,7 @@ class RunResult:
 def run_setting(
     plant: Plant,
     learner: Learner,
-    feedback: FeedbackParams,
+    feedback: FeedbackParams | Controller,
     n_iterations: int,
     seed: int | None = None,
     keep_records: bool = False,
@@ -212,7 +225,8 @@ def run_setting(
     learner
         The learner of the setting.
     feedback
-        Feedback controller configuration.
+        The feedback controller (any :class:`~hilc_core.controller.Controller`), or its
+        configuration (:func:`~hilc_core.controller.make_controller`).
     n_iterations
         Learning iterations after the initial run.
     seed
@@ -222,15 +236,33 @@ def run_setting(
     progress
         Called with each trial's metrics as soon as they are known.
     """
-    controller = FeedbackController.from_params(feedback, learner.dt)
+    controller = (
+        make_controller(feedback, learner.dt, learner.n_joints)
+        if isinstance(feedback, FeedbackParams)
+        else feedback
+    )
     state = initial_state(learner)
     ff = feedforward(learner, state)
     all_metrics: list[TrialMetrics] = []
     records: list[TrialRecord] = []
+    warned = False
     for _ in range(n_iterations + 1):
         record = run_trial(plant, controller, ff, seed)
         ff, state, diagnostics = update(record.data, state, learner)
-        m = trial_metrics(diagnostics, learner, record.true_load)
+        limited = int(np.sum(record.torque_limited))
+        if limited and not warned:
+            warned = True
+            warnings.warn(
+                f"trial {record.data.trial_id}: the torque limit {controller.limit.tolist()} "
+                f"N m clipped {record.torque_limited.tolist()} sample(s) per joint; the "
+                "learner learns from the applied (clipped) torque, but a saturated plant "
+                "is not the linear one the models describe (counts in the metrics: "
+                "torque_limited)",
+                SaturationWarning,
+                stacklevel=2,
+            )
+        counts = {"torque_limited": limited} if limited else None
+        m = trial_metrics(diagnostics, learner, record.true_load, counts=counts)
         all_metrics.append(m)
         if keep_records:
             records.append(record)
@@ -245,6 +277,7 @@ __all__ = [
     "Plant",
     "Reading",
     "RunResult",
+    "SaturationWarning",
     "TrialRecord",
     "run_setting",
     "run_trial",

@@ -47,16 +47,22 @@ References
 
 from __future__ import annotations
 
+import functools
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.polynomial import polynomial as npp
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
+from scipy import interpolate
 
 from .config import ConfigError
-from .params import TrajectoryParams
+from .inversion import UNIT_CIRCLE_TOL, RationalFilter
+from .params import CommonParams, TrajectoryParams
+from .qfilter import ZeroPhaseLowPass
 from .types import FloatArray
 
 #: Snap sign of each of the fifteen segments of a positive move.
@@ -556,14 +562,368 @@ def desired_load(params: TrajectoryParams, dt: float, n_joints: int) -> FloatArr
     return np.tile(position, (n_joints, 1))
 
 
+# ---------------------------------------------------------------- user trajectories
+
+#: Fewest samples a user's trajectory may have.
+MIN_SAMPLES = 10
+#: A pre-actuation larger than this fraction of the motor reference's range (or of 1 rad
+#: for a reference at rest) counts: the reference does not start at rest.
+PRE_ACTUATION_TOLERANCE = 1e-9
+#: Remaining anticausal response, relative, that sets the length of a lead-in.
+_LEAD_IN_FORGET = 1e-12
+#: The part of the motor reference above Q's cutoff, as a fraction of its range, above
+#: which :func:`prepare_reference` warns.
+AMPLIFICATION_WARNING = 1e-3
+
+
+class TrajectoryWarning(UserWarning):
+    """A desired trajectory the learner accepts but cannot fully serve (see the message)."""
+
+
+def reference_array(q_ld: ArrayLike, n_joints: int, what: str = "trajectory") -> FloatArray:
+    """Validate a user's desired load trajectory into shape ``(n_joints, n_samples)`` [rad].
+
+    Parameters
+    ----------
+    q_ld
+        Desired load angles at the sample times ``t_k = k dt`` [rad]: shape
+        ``(n_joints, n_samples)``, or ``(n_samples,)`` for every joint alike.
+    n_joints
+        Number of joints.
+    what
+        Its name in error messages.
+
+    Raises
+    ------
+    ConfigError
+        For a wrong shape, fewer than :data:`MIN_SAMPLES` samples, or a non-finite value
+        (the message gives the joint and the first such sample).
+    """
+    x = np.array(q_ld, dtype=float)
+    if x.ndim == 1:
+        x = np.tile(x, (n_joints, 1))
+    if x.ndim != 2 or x.shape[0] != n_joints:
+        raise ConfigError(
+            f"{what}: expected shape ({n_joints}, n_samples) (joints, samples) or "
+            f"(n_samples,), got {x.shape}"
+        )
+    if x.shape[1] < MIN_SAMPLES:
+        raise ConfigError(f"{what}: expected at least {MIN_SAMPLES} samples, got {x.shape[1]}")
+    bad = np.argwhere(~np.isfinite(x))
+    if len(bad):
+        j, k = (int(v) for v in bad[0])
+        raise ConfigError(
+            f"{what}: expected finite angles, got {x[j, k]!r} at joint {j}, sample {k} "
+            f"({len(bad)} non-finite value(s))"
+        )
+    x.setflags(write=False)
+    return x
+
+
+def resample(
+    t: ArrayLike, positions: ArrayLike, dt: float, velocities: ArrayLike | None = None
+) -> FloatArray:
+    """Waypoints at arbitrary times resampled at ``t_k = t_0 + k dt`` [rad].
+
+    A cubic Hermite spline through positions and velocities where velocities are given
+    (a trajectory_msgs/JointTrajectory usually carries them), else a C2 cubic spline
+    through the positions; the last sample is the last at or before the last waypoint.
+
+    Parameters
+    ----------
+    t
+        Waypoint times [s], strictly increasing, shape ``(m,)``, ``m >= 2``.
+    positions
+        Waypoint angles [rad], shape ``(n_joints, m)`` or ``(m,)``.
+    dt
+        Sample time [s].
+    velocities
+        Waypoint velocities [rad/s], the shape of ``positions``, or None.
+
+    Returns
+    -------
+    ndarray
+        Shape ``(n_joints, n_samples)`` (``(1, n)`` for 1-D positions).
+
+    Raises
+    ------
+    ConfigError
+        If the times are not strictly increasing and finite, or shapes disagree.
+    """
+    times = np.asarray(t, dtype=float)
+    pos = np.atleast_2d(np.asarray(positions, dtype=float))
+    if times.ndim != 1 or len(times) < 2 or not np.isfinite(times).all():
+        raise ConfigError(f"trajectory times: expected at least 2 finite times, got {times!r}")
+    if np.any(np.diff(times) <= 0.0):
+        k = int(np.flatnonzero(np.diff(times) <= 0.0)[0])
+        raise ConfigError(
+            f"trajectory times: expected strictly increasing times, got {times[k]!r} then "
+            f"{times[k + 1]!r} at waypoints {k} and {k + 1}"
+        )
+    if pos.shape[-1] != len(times):
+        raise ConfigError(
+            f"trajectory positions: expected {len(times)} waypoint(s) per joint, as many as "
+            f"times, got shape {pos.shape}"
+        )
+    n = math.floor((times[-1] - times[0]) / dt * (1.0 + 1e-12)) + 1
+    grid = times[0] + np.arange(n) * dt
+    if velocities is None:
+        spline: interpolate.CubicSpline | interpolate.CubicHermiteSpline = interpolate.CubicSpline(
+            times, pos, axis=-1
+        )
+    else:
+        vel = np.atleast_2d(np.asarray(velocities, dtype=float))
+        if vel.shape != pos.shape:
+            raise ConfigError(
+                f"trajectory velocities: expected shape {pos.shape}, as positions, got {vel.shape}"
+            )
+        spline = interpolate.CubicHermiteSpline(times, pos, vel, axis=-1)
+    return np.asarray(spline(np.minimum(grid, times[-1])), dtype=float)
+
+
+def load_csv(path: str | Path, dt: float, joint_names: Sequence[str] | None = None) -> FloatArray:
+    """A desired load trajectory from a CSV file, shape ``(n_joints, n_samples)`` [rad].
+
+    One row per sample, one column per joint (angles [rad]). An optional header names the
+    columns: a column named ``t`` or ``time`` holds sample times [s] (then the rows are
+    resampled at ``dt`` by :func:`resample`), and with ``joint_names`` the joints' columns
+    are picked by name. Without a time column the rows are taken at ``t_k = k dt``.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing or unreadable, a named joint has no column, or the values
+        are not numbers.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"trajectory.csv_path: cannot read {str(path)!r}: {exc}") from exc
+    rows = [line for line in text.splitlines() if line.strip() and not line.startswith("#")]
+    if not rows:
+        raise ConfigError(f"trajectory.csv_path: {str(path)!r} holds no rows")
+    first = [cell.strip() for cell in rows[0].split(",")]
+    header = None if all(_looks_number(c) for c in first) else first
+    body = rows[1:] if header is not None else rows
+    try:
+        table = np.array([[float(c) for c in row.split(",")] for row in body], dtype=float)
+    except ValueError as exc:
+        raise ConfigError(f"trajectory.csv_path: {str(path)!r}: expected numbers: {exc}") from exc
+    if table.ndim != 2 or table.shape[0] < 2:
+        raise ConfigError(
+            f"trajectory.csv_path: {str(path)!r}: expected rows of equal length, at least 2"
+        )
+    columns = list(range(table.shape[1]))
+    time_column = None
+    if header is not None:
+        if len(header) != table.shape[1]:
+            raise ConfigError(
+                f"trajectory.csv_path: {str(path)!r}: expected {len(header)} values per row, "
+                f"as many as header names, got {table.shape[1]}"
+            )
+        names = [h.lower() for h in header]
+        time_column = next((i for i, h in enumerate(names) if h in ("t", "time")), None)
+        columns = [i for i in columns if i != time_column]
+        if joint_names is not None and any(h in header for h in joint_names):
+            missing = [j for j in joint_names if j not in header]
+            if missing:
+                raise ConfigError(
+                    f"trajectory.csv_path: {str(path)!r}: expected a column per joint "
+                    f"{list(joint_names)}, got none for {missing} (header {header})"
+                )
+            columns = [header.index(j) for j in joint_names]
+    positions = table[:, columns].T
+    if time_column is None:
+        return positions
+    return resample(table[:, time_column], positions, dt)
+
+
+def _looks_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+@dataclass(frozen=True, eq=False)
+class Reference:
+    """A desired load trajectory checked against the models that will invert it.
+
+    Attributes
+    ----------
+    q_ld
+        Desired load angles [rad], ``(n_joints, n_samples)``, lead-in included.
+    lead_in
+        Samples at rest prepended to the user's trajectory (0: none): the user's ``t = 0``
+        is sample ``lead_in`` of the trial.
+    pre_actuation
+        Per joint, the largest motor motion [rad] F1 asks for before the user's first
+        sample (0 for a trajectory that starts at rest).
+    high_frequency
+        Per joint, the largest part of the motor reference ``F1 q_ld`` above Q's band, as a
+        fraction of its range (what the learning cannot correct).
+    """
+
+    q_ld: FloatArray
+    lead_in: int
+    pre_actuation: FloatArray
+    high_frequency: FloatArray
+
+
+def prepare_reference(
+    q_ld: FloatArray,
+    f1: Sequence[RationalFilter],
+    q: ZeroPhaseLowPass | None = None,
+    pre_actuation: str = "refuse",
+) -> Reference:
+    """Check a desired load trajectory against F1 = P̂mu P̂lu^-1 (eq. 5) and Q.
+
+    Start at rest. F1 is acausal (P̂lu has zeros outside the unit circle, its stable
+    inverse runs backward in time), so a trajectory that is not at rest at its first
+    sample needs motor motion *before* it: the pre-actuation. A trial starts at rest
+    and cannot give it; cut off, it becomes a jump of the motor reference at t = 0. The
+    rule: the pre-actuation (the largest deviation of ``F1 q_ld`` from its rest value over
+    the samples before the first, computed with the trajectory held before it) must be
+    below :data:`PRE_ACTUATION_TOLERANCE` times the motor reference's range. Otherwise
+    ``pre_actuation="refuse"`` raises, with how much and how long, and
+    ``pre_actuation="lead_in"`` prepends as many samples at rest as the anticausal part
+    needs (until it has decayed to 1e-12): the trial becomes longer by
+    :attr:`Reference.lead_in` samples.
+
+    Amplification. Above Q's cutoff the learning cannot correct the error (Q removes it
+    from every update), and F1 amplifies the trajectory there as P̂lu^-1 grows. A
+    :class:`TrajectoryWarning` is issued when the part of ``F1 q_ld`` above Q's band,
+    ``(1 - Q) F1 q_ld``, exceeds :data:`AMPLIFICATION_WARNING` of its range.
+
+    Parameters
+    ----------
+    q_ld
+        Validated desired load angles [rad] (:func:`reference_array`).
+    f1
+        F1 per joint.
+    q
+        The learner's Q filter (None: no amplification check).
+    pre_actuation
+        ``"refuse"`` or ``"lead_in"``.
+
+    Raises
+    ------
+    ConfigError
+        A trajectory that needs pre-actuation, with ``pre_actuation="refuse"``.
+    """
+    if pre_actuation not in ("refuse", "lead_in"):
+        raise ConfigError(
+            f"trajectory.pre_actuation: expected refuse or lead_in, got {pre_actuation!r}"
+        )
+    n_joints = q_ld.shape[0]
+    needed = [_lead_in_samples(f) for f in f1]
+    m = max([*needed, 1])
+    pre = np.zeros(n_joints)
+    ranges = np.zeros(n_joints)
+    for j, f in enumerate(f1):
+        held = np.concatenate([np.full(m, q_ld[j, 0]), q_ld[j]])
+        y = f.apply(held, "hold")
+        ranges[j] = max(float(np.ptp(y)), 1.0 if np.ptp(q_ld[j]) == 0.0 else 0.0)
+        pre[j] = float(np.max(np.abs(y[: m + 1] - y[0])))
+    bad = np.flatnonzero(pre > PRE_ACTUATION_TOLERANCE * np.maximum(ranges, 1e-300))
+    lead_in = 0
+    if len(bad):
+        j = int(bad[0])
+        if pre_actuation == "refuse":
+            raise ConfigError(
+                f"trajectory: expected a desired trajectory that starts at rest, got joint "
+                f"{j} moving at its first sample: F1 = P̂mu P̂lu^-1 needs {pre[j]:.3g} rad of "
+                f"motor motion over the {m} samples before it, which a trial starting at "
+                f"rest cannot give (the motor reference would jump at t = 0); start the "
+                f"trajectory at rest, or set pre_actuation to lead_in to prepend {m} "
+                f"samples at rest"
+            )
+        lead_in = m
+        q_ld = np.concatenate([np.repeat(q_ld[:, :1], m, axis=1), q_ld], axis=1)
+    high = np.zeros(n_joints)
+    if q is not None:
+        for j, f in enumerate(f1):
+            y = f.apply(q_ld[j], "hold")
+            span = max(float(np.ptp(y)), 1e-300)
+            high[j] = float(np.max(np.abs(y - q.apply(y)))) / span
+        loud = np.flatnonzero(high > AMPLIFICATION_WARNING)
+        if len(loud):
+            j = int(loud[0])
+            warnings.warn(
+                f"trajectory: joint {j}'s motor reference F1 q_ld = P̂mu P̂lu^-1 q_ld has "
+                f"{100 * high[j]:.3g} % of its range above Q's cutoff ({q.cutoff_hz:.4g} Hz), "
+                f"where P̂lu^-1 amplifies it and the learning cannot correct it (Q removes "
+                f"it from every update); smooth the trajectory or raise the cutoff",
+                TrajectoryWarning,
+                stacklevel=3,
+            )
+    out = np.array(q_ld, dtype=float)
+    out.setflags(write=False)
+    return Reference(out, lead_in, pre, high)
+
+
+def desired_trajectory(common: CommonParams) -> FloatArray:
+    """The configured desired load trajectory [rad], ``(n_joints, n)``, before any lead-in.
+
+    The planner's moves (``trajectory.source: planner``) or the CSV file
+    (``trajectory.source: csv``, :func:`load_csv`).
+    """
+    traj = common.trajectory
+    if traj.source == "csv":
+        if not traj.csv_path:
+            raise ConfigError("trajectory.csv_path: expected a file with source csv, got ''")
+        return load_csv(traj.csv_path, common.dt, common.joint_names)
+    return desired_load(traj, common.dt, common.n_joints)
+
+
+@functools.lru_cache(maxsize=8)
+def trial_length(common: CommonParams) -> int:
+    """Samples of a trial of a CSV trajectory: its samples plus the lead-in F1 needs.
+
+    The same number every node computes from the same configuration (the controller, the
+    simulator and the recorder size their arrays with it, the learner builds the
+    trajectory with it).
+    """
+    from .models import nominal_models  # models needs params, which imports this lazily
+
+    models = nominal_models(common)
+    f1 = [RationalFilter.of_model(m.pmu) * RationalFilter.of_model(m.plu).inverse() for m in models]
+    q_ld = reference_array(desired_trajectory(common), common.n_joints)
+    return int(prepare_reference(q_ld, f1, None, common.trajectory.pre_actuation).q_ld.shape[1])
+
+
+def _lead_in_samples(f: RationalFilter) -> int:
+    """Samples before the trial over which F1's anticausal part is above 1e-12 (relative)."""
+    radius = np.abs(f.den_roots)
+    outside = radius[radius > 1.0 + UNIT_CIRCLE_TOL]
+    advance = max(0, f.shift)
+    if len(outside) == 0:
+        return advance
+    slowest = float(np.max(1.0 / outside))
+    return math.ceil(math.log(_LEAD_IN_FORGET) / math.log(slowest)) + len(outside) + advance
+
+
 __all__ = [
+    "AMPLIFICATION_WARNING",
+    "MIN_SAMPLES",
+    "PRE_ACTUATION_TOLERANCE",
     "SEGMENT_PARAMETER",
     "SNAP_PATTERN",
     "Limits",
     "MoveTiming",
+    "Reference",
     "Trajectory",
+    "TrajectoryWarning",
     "compose",
     "desired_load",
+    "desired_trajectory",
+    "load_csv",
     "plan",
     "plan_move",
+    "prepare_reference",
+    "reference_array",
+    "resample",
+    "trial_length",
 ]

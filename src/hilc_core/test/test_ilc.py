@@ -124,7 +124,7 @@ def _single(common: CommonParams, j: int) -> CommonParams:
             **{
                 f.name: (getattr(cfg, f.name)[j],)
                 for f in dataclasses.fields(cfg)  # type: ignore[arg-type]
-                if isinstance(getattr(cfg, f.name), tuple)
+                if isinstance(getattr(cfg, f.name), tuple) and getattr(cfg, f.name)
             },
         )
 

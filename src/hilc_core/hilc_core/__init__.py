@@ -20,16 +20,24 @@ One module per concept:
 * :mod:`~hilc_core.identification`: the nominal model identified from one closed-loop
   trial (excitation, closed-loop frequency responses, the physical fit).
 
-The names below are the public API; everything else is internal.
+The names below are the public API; everything else is internal. A new plant needs
+only these (``docs/TUTORIAL.md``): its nominal models as physical parameters
+(:class:`ModelParams`) or as python-control LTI objects (:meth:`JointModels.from_lti`), a
+controller (:class:`FeedbackParams`' cascade or any :class:`LTIController`), a desired
+trajectory (the planner, an array, :func:`load_csv`), :func:`make_learner` and
+:func:`run_setting`.
 """
 
 from .config import ConfigError, ParameterFile, from_params, param, to_params
-from .controller import FeedbackController
+from .controller import Controller, FeedbackController, LTIController, make_controller
 from .convergence import (
     BetaCurves,
+    Loop,
     UncertaintyResult,
     beta_curves,
     loop_response,
+    lti_loop,
+    make_loop,
     setting_beta,
     uncertainty_analysis,
 )
@@ -64,7 +72,9 @@ from .metrics import TrialMetrics, trial_metrics
 from .models import (
     DiscreteModel,
     JointModels,
+    from_lti,
     joint_models,
+    nominal_models,
     perturbed,
     resonances,
     sign_corners,
@@ -75,12 +85,32 @@ from .params import (
     CommonParams,
     FeedbackParams,
     ModelParams,
+    NominalLTIParams,
     TrajectoryParams,
     node_config,
 )
-from .qfilter import ZeroPhaseLowPass, design_q
-from .runner import LinearPlant, Plant, RunResult, TrialRecord, run_setting, run_trial
-from .trajectory import Trajectory, desired_load, plan
+from .qfilter import RolloffWarning, ZeroPhaseLowPass, check_rolloff, design_q, zero_phase
+from .runner import (
+    LinearPlant,
+    Plant,
+    RunResult,
+    SaturationWarning,
+    TrialRecord,
+    run_setting,
+    run_trial,
+)
+from .trajectory import (
+    Reference,
+    Trajectory,
+    TrajectoryWarning,
+    desired_load,
+    desired_trajectory,
+    load_csv,
+    plan,
+    prepare_reference,
+    reference_array,
+    resample,
+)
 from .types import ComplexArray, FloatArray, IntArray
 
 __version__ = "0.2.0"
@@ -92,6 +122,7 @@ __all__ = [
     "CommonParams",
     "ComplexArray",
     "ConfigError",
+    "Controller",
     "Diagnostics",
     "DiscreteModel",
     "ExcitationParams",
@@ -107,40 +138,58 @@ __all__ = [
     "IdentificationResult",
     "IntArray",
     "JointModels",
+    "LTIController",
     "Learner",
     "LearnerState",
     "LinearPlant",
+    "Loop",
     "ModelParams",
+    "NominalLTIParams",
     "ParameterFile",
     "Plant",
     "RationalFilter",
+    "Reference",
+    "RolloffWarning",
     "RunResult",
+    "SaturationWarning",
     "Setting",
     "Trajectory",
     "TrajectoryParams",
+    "TrajectoryWarning",
     "TrialData",
     "TrialMetrics",
     "TrialRecord",
     "UncertaintyResult",
     "ZeroPhaseLowPass",
     "beta_curves",
+    "check_rolloff",
     "design_excitation",
     "design_q",
     "desired_load",
+    "desired_trajectory",
     "feedforward",
+    "from_lti",
     "from_params",
     "identify",
     "initial_state",
     "inverse_of",
     "joint_models",
+    "load_csv",
     "loop_response",
+    "lti_loop",
+    "make_controller",
     "make_learner",
+    "make_loop",
     "node_config",
+    "nominal_models",
     "paper_gains",
     "param",
     "parse_setting",
     "perturbed",
     "plan",
+    "prepare_reference",
+    "reference_array",
+    "resample",
     "resonances",
     "run_setting",
     "run_trial",
@@ -151,4 +200,5 @@ __all__ = [
     "trial_metrics",
     "uncertainty_analysis",
     "update",
+    "zero_phase",
 ]

@@ -9,6 +9,8 @@
   the last valid arrays stay in use; the watchdog commands zero torque once, unlabeled.
 * A 5 s real-time run (in a namespace of its own) completes and reports its tick
   statistics (no timing assertions).
+* ``feedback.form: lti`` (any C(z) from the YAML): the node steps the same object as
+  offline, bit for bit.
 * ``--help`` works; an invalid parameter exits with EXIT_CONFIG naming the parameter.
 * The serialized encoder decoder (used) and the message one (fallback) agree.
 """
@@ -26,7 +28,7 @@ from typing import Any
 import numpy as np
 import pytest
 from hilc_core.config import ParameterFile
-from hilc_core.controller import FeedbackController
+from hilc_core.controller import FeedbackController, LTIController, make_controller
 from hilc_core.ilc import Feedforward
 from hilc_core.params import CommonParams
 from hilc_experiment.orchestrate import find_executable
@@ -283,6 +285,8 @@ def test_lockstep_equals_offline_and_arrays_switch_at_trial_start(rig: tuple[Rig
     assert labeled == [f"sample={k} trial={t}" for t in (11, 12) for k in range(n)]
     assert "trial 11 arrays active from sample 0" in proc.log()
     assert "trial 12 arrays active from sample 0" in proc.log()
+    # the limit's clipping is warned about once, at the trial start after it happened
+    assert proc.log().count("the torque limit [5.0] N m clipped commands") == 1
 
 
 def test_bad_input_is_rejected_and_the_last_valid_arrays_stay(rig: tuple[Rig, Any]) -> None:
@@ -342,6 +346,50 @@ def test_watchdog_commands_zero_once_unlabeled(rig: tuple[Rig, Any]) -> None:
     zeros = [data for t, data in r.unlabeled if t > last]
     assert zeros == [[0.0]]  # once, label "joint" (never sample=k)
     assert r.h.spin_until(lambda: r.counter("watchdog_zero") == before + 1, 3.0)
+
+
+def test_lti_controller_from_yaml_is_the_offline_object(tmp_path: Path, support: Any) -> None:
+    """``feedback.form: lti``: the node steps the C(z) the YAML gives, as the offline
+    LTIController does (bit for bit) and as python-control simulates it (to roundoff)."""
+    from scipy import signal
+
+    # a PID with a derivative filter, which the cascade form cannot express
+    feedback = {"form": "lti", "num": [0.3, 10.0, 30.0], "den": [0.002, 1.0, 0.0]}
+    feedback |= {"continuous": True, "method": "tustin"}
+    params = support.configs.short_config(
+        tmp_path, {"/**": {"feedback": feedback}, "controller": {"mode": "lockstep"}}
+    )
+    common, _ = ParameterFile.read(params).node_config(names.CONTROLLER, ControllerParams)
+    proc = support.ros.NodeProcess(
+        "controller",
+        ["--ros-args", "-r", "__ns:=/lti", "--params-file", str(params)],
+        tmp_path / "log",
+    )
+    h = _test_node(support, "controller_lti_test", namespace="/lti")
+    try:
+        r = Rig(h, common, node_name="/lti/controller")
+        assert r.wait_ready(), f"controller did not come up:\n{proc.log()}"
+        n = common.n_samples
+        ff = arrays(21, n, seed=6, spikes=False)
+        q = positions(ff, seed=7)
+        r.send_arrays(ff)
+        u = r.run_trial(q)
+    finally:
+        h.close()
+        proc.stop()
+    c = make_controller(common.feedback, common.dt, common.n_joints)
+    assert isinstance(c, LTIController)
+    expected = np.empty_like(q)
+    for k in range(n):
+        expected[:, k] = c.limit_torque(
+            c.step(ff.motor_reference[:, k] - q[:, k]) + ff.torque[:, k]
+        )
+    np.testing.assert_array_equal(u, expected)
+    tf = c.transfer_function()
+    num, den = (np.asarray(x[0][0], dtype=float) for x in (tf.num_list, tf.den_list))
+    fb = signal.lfilter(num, den, ff.motor_reference[0] - q[0])
+    scale = float(np.max(np.abs(fb)))
+    np.testing.assert_allclose(u[0] - ff.torque[0], fb, rtol=0.0, atol=1e-9 * scale)
 
 
 def test_help_and_invalid_parameter(tmp_path: Path) -> None:

@@ -1,7 +1,8 @@
 """The ``controller`` node: the motor-side feedback controller C of Fig. 1 on the node graph.
 
-A thin adapter around :class:`hilc_core.controller.FeedbackController`: for every motor
-encoder sample k it commands ``u_k = limit(C(qmd_bar[k] - q_m[k]) + tau_ff[k])`` with the
+A thin adapter around the :class:`hilc_core.controller.Controller` that ``feedback``
+describes (:func:`hilc_core.controller.make_controller`: the paper's cascade or any
+discrete LTI C): for every motor encoder sample k it commands ``u_k = limit(C(qmd_bar[k] - q_m[k]) + tau_ff[k])`` with the
 arrays of the trial in use, exactly as :func:`hilc_core.runner.run_trial` does offline.
 
 It subscribes to ``joint_sim/motor_encoder`` and ``learner/next_trial`` only: the load
@@ -45,7 +46,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from hilc_core.controller import FeedbackController
+from hilc_core.controller import Controller, make_controller
 from hilc_core.ilc import Feedforward
 from hilc_core.types import FloatArray
 from rclpy.duration import Duration
@@ -144,8 +145,10 @@ class ControllerNode(HilcNode):
         self.motor_names = names.side_names(c.joint_names, names.MOTOR_SIDE)
         self.period_ns = dt_ns(c.dt)
         self.realtime = self.params.mode == "realtime"
-        self.controller = FeedbackController.from_params(c.feedback, c.dt)
+        # the cascade of the paper or any LTI C (feedback.form), the object run offline too
+        self.controller: Controller = make_controller(c.feedback, c.dt, c.n_joints)
         self._limit = self.controller.limit
+        self._limited_warned = False
 
         # Arrays: the active ones as (n_samples, n_joints) rows so that sample k is one
         # contiguous row (same values as column k of the learner's arrays).
@@ -326,6 +329,14 @@ class ControllerNode(HilcNode):
             self.log.warning(
                 f"a trial starts without new arrays: trial {self._active_ff.trial_id}'s are "
                 "used again"
+            )
+        if self.counters.torque_limited and not self._limited_warned:
+            # once, between trials: the hot path only counts
+            self._limited_warned = True
+            self.log.warning(
+                f"the torque limit {self._limit.tolist()} N m clipped commands in "
+                f"{self.counters.torque_limited} sample(s) so far (counted in diagnostics as "
+                "torque_limited); the learner learns from the applied torque"
             )
         self.controller.reset()
         self.counters.trials_started += 1

@@ -15,6 +15,10 @@
       max_acceleration: 5.0            # rad/s^2 [E]
       max_jerk: 100.0                  # rad/s^3 [E]
       max_snap: 2000.0                 # rad/s^4 [E]
+      source: planner                  # planner (the moves above) | csv (csv_path)
+      csv_path: ""                     # source csv: one column per joint [rad], optional header
+                                       # (joint names, a t column [s]: resampled at dt)
+      pre_actuation: refuse            # a trajectory not at rest at t = 0: refuse | lead_in
     model:                             # nominal model of eqs. 34-40 used by F1, F2, L_r, L_u
       gear_ratio: [80.0]               # [P]
       jm: [5.313e-4]                   # kg m^2 [P]
@@ -23,10 +27,21 @@
       dj: [47.0]                       # N m s/rad [P]
       dm: [1.114e-3]                   # N m s/rad, = LuGre sigma2, counted once [E]
       dl: [0.0]                        # N m s/rad [E]
+    model_lti:                         # or P̂mu, P̂lu as transfer functions (all joints alike);
+      pmu_num: []                      # used when pmu_num is not empty: descending powers
+      pmu_den: []                      # of s (continuous: true, ZOH at dt) or of z
+      plu_num: []
+      plu_den: []
+      continuous: true
     feedback:                          # C(s) = (kv + ki/s)(s + kp) on qmd_bar - qm [P]
       kp: [30.0]                       # 1/s
       kv: [0.3]                        # N m s/rad
       ki: [1.0]                        # N m/rad
+      form: cascade                    # cascade (kp, kv, ki) | lti (num/den, all joints alike)
+      num: []                          # form lti: C's numerator, descending powers of z (or s)
+      den: []                          # form lti: C's denominator
+      continuous: false                # form lti: num/den in s, discretized by method at dt
+      method: tustin                   # tustin | zoh | foh | backward_diff | euler | bilinear
 
 joint_sim:
   ros__parameters:
@@ -150,3 +165,6 @@ learner:
       start_ramp: 0.2                  # s, raised-cosine ramp of the updates, before the 1st move
       extension: 600                   # held samples past the trial's end for the filters
       gain_scope: trial                # trial (one gain from all joints, eq. 32) | joint
+                                       # trial couples the joints: each joint's gains follow
+                                       # every joint's error, so a joint does not end as in
+                                       # its own one-joint run; joint: each learns as alone

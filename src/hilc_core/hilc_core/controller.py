@@ -248,15 +248,17 @@ class LTIController:
         self.dt = float(dt)
         realized = [_discrete(s, dt, method, f"controller[{j}]") for j, s in enumerate(given)]
         order = max(int(r.nstates) for r in realized)
+        # Column-vector stacks, so that every product of a step is a batched matmul into a
+        # buffer allocated here (broadcasting products would allocate per call).
         self._a = np.zeros((n, order, order))
-        self._b = np.zeros((n, order))
-        self._c = np.zeros((n, order))
+        self._b = np.zeros((n, order, 1))
+        self._c = np.zeros((n, 1, order))
         self._d = np.zeros(n)
         for j, r in enumerate(realized):
             k = int(r.nstates)
             self._a[j, :k, :k] = r.A
-            self._b[j, :k] = np.ravel(r.B)
-            self._c[j, :k] = np.ravel(r.C)
+            self._b[j, :k, 0] = np.ravel(r.B)
+            self._c[j, 0, :k] = np.ravel(r.C)
             self._d[j] = float(np.ravel(r.D)[0])
         self._tf = [ct.tf(r) for r in realized]
         limits = np.broadcast_to(
@@ -265,10 +267,13 @@ class LTIController:
         if np.any(np.isnan(limits)) or np.any(limits < 0.0):
             raise ConfigError(f"controller limit: expected values >= 0 [N m], got {limits}")
         self.limit: FloatArray = limits
-        self._x = np.zeros((n, order))
-        self._next = np.zeros((n, order))
-        self._be = np.zeros((n, order))
-        self._u = np.zeros(n)
+        self._x = np.zeros((n, order, 1))
+        self._next = np.zeros((n, order, 1))
+        self._be = np.zeros((n, order, 1))
+        self._e3 = np.zeros((n, 1, 1))
+        self._e = self._e3.reshape(n)  # views made once
+        self._u3 = np.zeros((n, 1, 1))
+        self._u = self._u3.reshape(n)
         self._du = np.zeros(n)
 
     @classmethod
@@ -301,12 +306,13 @@ class LTIController:
 
         The returned array is reused by the next call: copy it to keep it.
         """
-        np.einsum("jk,jk->j", self._c, self._x, out=self._u)
-        np.multiply(self._d, error, out=self._du)
-        self._u += self._du
-        np.einsum("jkl,jl->jk", self._a, self._x, out=self._next)
-        np.multiply(self._b, np.reshape(error, (-1, 1)), out=self._be)
-        self._next += self._be
+        np.copyto(self._e, error)
+        np.matmul(self._c, self._x, out=self._u3)
+        np.multiply(self._d, self._e, out=self._du)
+        np.add(self._u, self._du, out=self._u)
+        np.matmul(self._a, self._x, out=self._next)
+        np.matmul(self._b, self._e3, out=self._be)
+        np.add(self._next, self._be, out=self._next)
         self._x, self._next = self._next, self._x
         return self._u
 

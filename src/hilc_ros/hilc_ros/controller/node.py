@@ -2,8 +2,9 @@
 
 A thin adapter around the :class:`hilc_core.controller.Controller` that ``feedback``
 describes (:func:`hilc_core.controller.make_controller`: the paper's cascade or any
-discrete LTI C): for every motor encoder sample k it commands ``u_k = limit(C(qmd_bar[k] - q_m[k]) + tau_ff[k])`` with the
-arrays of the trial in use, exactly as :func:`hilc_core.runner.run_trial` does offline.
+discrete LTI C): for every motor encoder sample k it commands
+``u_k = limit(C(qmd_bar[k] - q_m[k]) + tau_ff[k])`` with the arrays of the trial in use,
+exactly as :func:`hilc_core.runner.run_trial` does offline.
 
 It subscribes to ``joint_sim/motor_encoder`` and ``learner/next_trial`` only: the load
 encoder is for the learner, never for real-time feedback. Arrays never change mid-trial:

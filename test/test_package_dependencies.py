@@ -39,6 +39,7 @@ ROS_PACKAGES = {
     "sensor_msgs",
     "std_msgs",
     "std_srvs",
+    "trajectory_msgs",
 }
 
 

@@ -30,6 +30,7 @@ from .messages import (  # noqa: E402
 )
 from .names import SERVICES, TOPICS, Qos, side_names, truth_names  # noqa: E402
 from .stamps import dt_ns, sample_of, sample_of_ns, stamp_ns, stamp_of  # noqa: E402
+from .trajectory import desired_from_joint_trajectory  # noqa: E402
 
 __all__ = [
     "SERVICES",
@@ -41,6 +42,7 @@ __all__ = [
     "command_label",
     "command_label_of",
     "configure_ros_network",
+    "desired_from_joint_trajectory",
     "dt_ns",
     "encoder_message",
     "feedforward_trial_id",

@@ -16,7 +16,21 @@ import subprocess
 import sys
 from pathlib import Path
 
+import control as ct
+import numpy as np
 import pytest
+import yaml
+
+from hilc_core import (
+    CommonParams,
+    LTIController,
+    ModelParams,
+    ParameterFile,
+    from_params,
+    joint_models,
+    make_controller,
+    nominal_models,
+)
 
 SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "tutorial_double_mass.py"
 ITERATIONS = 10
@@ -86,3 +100,28 @@ def test_transfer_functions_give_the_parameters_result(summary: dict[str, object
     assert isinstance(settings, dict)
     assert isinstance(tf, dict)
     assert tf["true_load_rms"] == pytest.approx(settings[tf["setting"]]["true_load_rms"], rel=1e-6)
+
+
+def test_tutorial_yaml_is_the_tutorial_plant(tmp_path: Path) -> None:
+    """The YAML of docs/TUTORIAL.md describes the script's models and controller."""
+    doc = (SCRIPT.parent / "TUTORIAL.md").read_text()
+    block = re.search(r"```yaml\n(.*?)```", doc, re.S)
+    assert block is not None
+    section = yaml.safe_load(block.group(1))["/**"]["ros__parameters"]
+    section.pop("trajectory")  # names a CSV file of the reader's
+    config = Path(__file__).resolve().parents[1] / "config" / "hilc.yaml"
+    path = ParameterFile.read(config).updated({"/**": section}).write(tmp_path / "c.yaml")
+    common = from_params(CommonParams, ParameterFile.read(path).section("/**"))
+    one = (1.0,)
+    dm = ModelParams(gear_ratio=one, jm=one, jl=one, kj=(100.0,), dj=one, dm=one, dl=one)
+    (got,) = nominal_models(common)
+    want = joint_models(dm, common.dt)
+    f = np.linspace(0.05, 24.0, 100)
+    for a, b in ((got.pmu, want.pmu), (got.plu, want.plu)):
+        np.testing.assert_allclose(a.frequency_response(f), b.frequency_response(f), rtol=1e-7)
+    controller = make_controller(common.feedback, common.dt)
+    assert isinstance(controller, LTIController)
+    s = ct.tf("s")
+    pid = ct.c2d((10 + 10 / s) * (s + 1) / (0.02 * s + 1), common.dt, "tustin")
+    z = np.exp(2j * np.pi * f * common.dt)
+    np.testing.assert_allclose(controller.transfer_function()(z), pid(z), rtol=1e-9)

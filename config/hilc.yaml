@@ -27,19 +27,16 @@
       dj: [47.0]                       # N m s/rad [P]
       dm: [1.114e-3]                   # N m s/rad, = LuGre sigma2, counted once [E]
       dl: [0.0]                        # N m s/rad [E]
-    model_lti:                         # or P̂mu, P̂lu as transfer functions (all joints alike);
-      pmu_num: []                      # used when pmu_num is not empty: descending powers
-      pmu_den: []                      # of s (continuous: true, ZOH at dt) or of z
-      plu_num: []
-      plu_den: []
-      continuous: true
+    model_lti:                         # or P̂mu, P̂lu as transfer functions (all joints alike),
+      continuous: true                 # used when pmu_num is given: pmu_num, pmu_den, plu_num,
+                                       # plu_den [..], descending powers of s (true: ZOH at dt)
+                                       # or of z (docs/TUTORIAL.md; ROS refuses empty lists)
     feedback:                          # C(s) = (kv + ki/s)(s + kp) on qmd_bar - qm [P]
       kp: [30.0]                       # 1/s
       kv: [0.3]                        # N m s/rad
       ki: [1.0]                        # N m/rad
-      form: cascade                    # cascade (kp, kv, ki) | lti (num/den, all joints alike)
-      num: []                          # form lti: C's numerator, descending powers of z (or s)
-      den: []                          # form lti: C's denominator
+      form: cascade                    # cascade (kp, kv, ki) | lti: num: [..], den: [..] (all
+                                       # joints alike), descending powers of z (or of s)
       continuous: false                # form lti: num/den in s, discretized by method at dt
       method: tustin                   # tustin | zoh | foh | backward_diff | euler | bilinear
 

@@ -351,7 +351,7 @@ class ParameterFile:
         except OSError as exc:
             raise ConfigError(f"{path}: cannot read parameter file ({exc.strerror})") from None
         except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+            raise ConfigError(f"{path}: not valid YAML: {yaml_problem(exc)}") from None
         if data is None:
             raise ConfigError(f"{path}: the parameter file is empty")
         return cls(data, str(path))
@@ -411,6 +411,14 @@ class ParameterFile:
         return path
 
 
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """A YAML error on one line: where (line, column, 1-based) and what."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc)
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+    return where + " ".join(str(problem).split())
+
+
 def _nested(mapping: Mapping[str, Any]) -> dict[str, Any]:
     """Dotted keys to nested mappings (``{'ilc.setting': x}`` -> ``{'ilc': {'setting': x}}``)."""
     out: dict[str, Any] = {}
@@ -466,4 +474,5 @@ __all__ = [
     "parameter_specs",
     "per_joint",
     "to_params",
+    "yaml_problem",
 ]

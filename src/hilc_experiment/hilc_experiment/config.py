@@ -20,6 +20,8 @@ from hilc_core.config import ConfigError, ParameterFile, from_params, param
 from hilc_core.identification import IdentificationParams
 from hilc_core.params import DYNAMIC_PARAMETERS, CommonParams
 from hilc_ros.controller import ControllerParams
+from hilc_ros.framework.cli import check_ros_parameters
+from hilc_ros.framework.parameters import offline_config
 from hilc_ros.learner import LearnerParams
 from hilc_ros.protocol import names
 from hilc_ros.recorder import RecorderParams
@@ -153,6 +155,15 @@ class HilcConfig:
         ConfigError
             Naming the section's parameter, what was expected and what was given.
         """
+        try:
+            return cls._of(file)
+        except ConfigError as exc:
+            if str(exc).startswith(file.source):
+                raise
+            raise ConfigError(f"{file.source}: {exc}") from None
+
+    @classmethod
+    def _of(cls, file: ParameterFile) -> HilcConfig:
         unknown = [
             s
             for s in file.sections
@@ -163,10 +174,16 @@ class HilcConfig:
                 f"{file.source}: unknown section {unknown[0]!r} (expected /**, "
                 f"{', '.join(names.NODES)}, {EXPERIMENT} or {IDENTIFICATION})"
             )
-        common, sim = file.node_config(names.JOINT_SIM, SimParams)
-        _, controller = file.node_config(names.CONTROLLER, ControllerParams)
-        _, recorder = file.node_config(names.RECORDER, RecorderParams)
-        _, learner = file.node_config(names.LEARNER, LearnerParams)
+        # What the nodes will refuse is refused here, before any starts: what rcl cannot
+        # read, and each node's section as the node validates it (framework parameters
+        # included).
+        check_ros_parameters(file)
+        common, sim = offline_config(file.node(names.JOINT_SIM), SimParams, names.JOINT_SIM)
+        _, controller = offline_config(
+            file.node(names.CONTROLLER), ControllerParams, names.CONTROLLER
+        )
+        _, recorder = offline_config(file.node(names.RECORDER), RecorderParams, names.RECORDER)
+        _, learner = offline_config(file.node(names.LEARNER), LearnerParams, names.LEARNER)
         experiment = from_params(ExperimentParams, file.section(EXPERIMENT), where=EXPERIMENT)
         identification = from_params(
             IdentificationParams, file.section(IDENTIFICATION), where=IDENTIFICATION

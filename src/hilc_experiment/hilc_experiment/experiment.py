@@ -19,12 +19,10 @@ which the integration tests check).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import importlib.metadata
 import os
 import platform
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -392,29 +390,28 @@ def _write_report(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``experiment``: the README's first command."""
-    parser = argparse.ArgumentParser(
-        prog="experiment",
-        description=(
-            "Reproduce the paper's experiment through the hilc ROS 2 node graph and write a "
-            "report: plots, results.json and README.md."
-        ),
-        epilog=(
-            "Examples:\n  experiment --config config/hilc.yaml --out report --sweep\n"
-            "  experiment --mode realtime --rt-priority 50 --out report_rt"
-        ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    from .cli import nonnegative_int, positive_int, priority, run_tool, tool_parser
+
+    parser = tool_parser(
+        "experiment",
+        "Reproduce the paper's experiment through the hilc ROS 2 node graph and write a "
+        "report: plots, results.json and README.md.",
+        "Examples:\n  experiment --config config/hilc.yaml --out report --sweep\n"
+        "  experiment --mode realtime --rt-priority 50 --out report_rt",
     )
     parser.add_argument(
         "--config", type=Path, default=None, help="parameter file (default: the installed one)"
     )
     parser.add_argument("--out", type=Path, default=Path("report"), help="report directory")
     parser.add_argument(
-        "--iterations", type=int, default=None, help="override experiment.iterations"
+        "--iterations", type=nonnegative_int, default=None, help="override experiment.iterations"
     )
     parser.add_argument(
         "--sweep", action="store_true", help="add the robustness sweep over every sign combination"
     )
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="sweep processes")
+    parser.add_argument(
+        "--workers", type=positive_int, default=os.cpu_count() or 1, help="sweep processes"
+    )
     parser.add_argument(
         "--mode",
         choices=("lockstep", "realtime"),
@@ -423,7 +420,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument(
         "--rt-priority",
-        type=int,
+        type=priority,
         default=0,
         metavar="N",
         help="realtime: SCHED_FIFO priority 1-99 of joint_sim and the controller (0: "
@@ -431,9 +428,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     configure_ros_network()
-    try:
-        if args.workers < 1:
-            raise ConfigError(f"--workers: expected an integer >= 1, got {args.workers}")
+
+    def body() -> None:
         run_experiment(
             args.config or default_config_path(),
             args.out,
@@ -443,7 +439,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             mode=args.mode,
             rt_priority=args.rt_priority,
         )
-    except ConfigError as exc:
-        print(f"experiment: invalid configuration: {exc}", file=sys.stderr)
-        return 2
-    return 0
+
+    return run_tool("experiment", body, data_errors=_data_errors())
+
+
+def _data_errors() -> tuple[type[Exception], ...]:
+    """What a bag or an identification refused raises: bad input, not a bug."""
+    from hilc_core.identification import IdentificationError
+    from hilc_ros.bag import BagError
+
+    return (BagError, IdentificationError)

@@ -21,7 +21,8 @@ from typing import Any
 import yaml
 from hilc_core.config import ConfigError, ParameterFile
 from hilc_core.params import node_config
-from hilc_ros.framework import EXIT_CONFIG, EXIT_FAILURE
+from hilc_ros.framework import EXIT_FAILURE
+from hilc_ros.framework.cli import fail
 from hilc_ros.protocol import configure_ros_network, names
 
 
@@ -56,18 +57,15 @@ def set_dotted(params: dict[str, Any], key: str, value: Any) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="learner_replay",
-        description=(
-            "Replay recorded trial bags through the hilc learner (the learner node's own "
-            "code, without ROS): persists the state and the metrics as the node does and "
-            "prints each trial's metrics."
-        ),
-        epilog=(
-            "example:\n  learner_replay --config config/hilc.yaml --set ilc.setting=refilc_l "
-            "--state-dir /tmp/replay runs/latest/bags/trial_*"
-        ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    from .cli import tool_parser
+
+    parser = tool_parser(
+        "learner_replay",
+        "Replay recorded trial bags through the hilc learner (the learner node's own "
+        "code, without ROS): persists the state and the metrics as the node does and "
+        "prints each trial's metrics.",
+        "example:\n  learner_replay --config config/hilc.yaml --set ilc.setting=refilc_l "
+        "--state-dir /tmp/replay runs/latest/bags/trial_*",
     )
     parser.add_argument(
         "--config", required=True, type=Path, help="hilc parameter file (/** + learner)"
@@ -112,8 +110,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         common, learner_params = node_config(params, LearnerParams, names.LEARNER)
         session = LearnerSession(common, learner_params, log=lambda text: print(text))
     except ConfigError as exc:
-        print(f"learner_replay: invalid configuration: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
+        return fail("learner_replay", "invalid configuration", exc)
     try:
         for bag in args.bags:
             if session.already_processed(bag):

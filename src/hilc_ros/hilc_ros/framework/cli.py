@@ -1,17 +1,161 @@
-"""A node's command line: ``--help`` from its specification, before anything touches ROS."""
+"""A command line of hilc: ``--help`` from a node's specification, before anything touches
+ROS, and the one way every hilc executable fails on bad input.
+
+Every executable (the nodes here, the tools through :mod:`hilc_experiment.cli`) ends a
+bad configuration or argument the same way: exit code 2 (:data:`EXIT_CONFIG`) and one
+line on stderr naming the cause, what was expected and what was received; no traceback.
+The ROS arguments are checked here before rcl sees them: rcl refuses what it cannot
+parse (a malformed ``-p`` value, a list of mixed types, a relative namespace) with an
+``RCLError`` traceback and log lines of its own.
+"""
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import re
+import sys
 import textwrap
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any, NoReturn
 
-from hilc_core.config import ConfigError, ParameterFile
+import yaml
+from hilc_core.config import ConfigError, ParameterFile, flatten, yaml_problem
 
 from ..protocol.names import node_topics
 from .parameters import all_specs
 from .spec import NodeSpec
+
+#: Exit codes: a clean stop, a run that failed, an invalid configuration or argument.
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_CONFIG = 2
+
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+_NODE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_NAMESPACE = re.compile(r"/|(/[A-Za-z_][A-Za-z0-9_]*)+")
+
+
+def one_line(text: object) -> str:
+    """``text`` on one line (a YAML or rcl message may span several)."""
+    return " ".join(str(text).split())
+
+
+def fail(prog: str, what: str, cause: object, code: int = EXIT_CONFIG) -> int:
+    """Print ``<prog>: <what>: <cause>`` as one line on stderr; return ``code``."""
+    print(f"{prog}: {what}: {one_line(cause)}", file=sys.stderr, flush=True)
+    return code
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line and exit code 2 (no usage block)."""
+
+    def error(self, message: str) -> NoReturn:
+        fail(self.prog, "invalid argument", f"{message} (see {self.prog} --help)")
+        raise SystemExit(EXIT_CONFIG)
+
+
+def _describe(value: Any) -> str:
+    return f"{value!r} ({type(value).__name__})"
+
+
+def check_ros_value(name: str, value: Any, where: str) -> None:
+    """Refuse a parameter value rcl or rclpy cannot take, naming it.
+
+    rcl gives a parameter one type: a list must hold one type of scalar (``[1, 2.5]`` is
+    refused: write ``[1.0, 2.5]``), and an empty list or mapping has none (rclpy refuses
+    to declare it). Nested lists are not parameters.
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter, what was expected and what was given.
+    """
+    if isinstance(value, Mapping):
+        raise ConfigError(f"{where}{name}: expected a value, got an empty mapping")
+    if isinstance(value, list):
+        if not value:
+            raise ConfigError(
+                f"{where}{name}: expected a non-empty list, got []: ROS cannot type an empty "
+                "list; leave the parameter out for its default"
+            )
+        kinds = {type(v) for v in value}
+        if len(kinds) > 1 or not kinds <= {bool, int, float, str}:
+            raise ConfigError(
+                f"{where}{name}: expected a list of one type (booleans, integers, numbers "
+                f"written with a decimal point, or strings), got {value!r}"
+            )
+
+
+def check_ros_parameters(file: ParameterFile) -> None:
+    """Check that rcl can read every parameter of ``file`` (:func:`check_ros_value`).
+
+    Raises
+    ------
+    ConfigError
+        Naming the file, the section and the parameter.
+    """
+    for section in file.sections:
+        for name, value in flatten(file.section(section)).items():
+            check_ros_value(name, value, f"{file.source}: {section}.")
+
+
+def _check_param_rule(rule: str) -> None:
+    name, sep, text = rule.partition(":=")
+    _node, colon, bare = name.rpartition(":")
+    if not sep or not _NAME.fullmatch(bare if colon else name):
+        raise ConfigError(f"-p {rule!r}: expected name:=value (e.g. -p dt:=0.001)")
+    if not text:
+        raise ConfigError(f"-p {rule!r}: expected a value after ':='")
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(
+            f"-p {rule!r}: the value is not valid YAML: {yaml_problem(exc)}"
+        ) from None
+    check_ros_value(name, value, "-p ")
+
+
+def _check_remap_rule(rule: str) -> None:
+    source, sep, target = rule.partition(":=")
+    if not sep or not source or not target:
+        raise ConfigError(f"-r {rule!r}: expected from:=to (e.g. -r __ns:=/rig1)")
+    if source == "__ns" and not _NAMESPACE.fullmatch(target):
+        raise ConfigError(
+            f"-r {rule!r}: expected an absolute namespace of letters, digits and _ "
+            f"(e.g. /rig1), got {target!r}"
+        )
+    if source in ("__node", "__name") and not _NODE_NAME.fullmatch(target):
+        raise ConfigError(
+            f"-r {rule!r}: expected a node name of letters, digits and _, got {target!r}"
+        )
+
+
+def check_ros_arguments(ros: Sequence[str]) -> None:
+    """Check the ``--ros-args`` blocks rcl would refuse with a traceback of its own.
+
+    ``--params-file`` files are read and checked (:meth:`ParameterFile.read`,
+    :func:`check_ros_parameters`), ``-p``/``--param`` rules parsed as rcl parses them
+    (YAML), ``-r``/``--remap`` rules checked for their form and the namespace and node
+    name for their characters. What is left to rcl (log options, enclaves) is rare.
+
+    Raises
+    ------
+    ConfigError
+        Naming the argument, what was expected and what was given.
+    """
+    args = [a for a in ros if a not in ("--ros-args", "--")]
+    for i, flag in enumerate(args):
+        if flag in ("--params-file", "-p", "--param", "-r", "--remap"):
+            if i + 1 >= len(args) or args[i + 1].startswith("-"):
+                raise ConfigError(f"{flag}: expected a value after it, got none")
+            rule = args[i + 1]
+            if flag == "--params-file":
+                check_ros_parameters(ParameterFile.read(rule))
+            elif flag in ("-p", "--param"):
+                _check_param_rule(rule)
+            else:
+                _check_remap_rule(rule)
 
 
 def help_text(spec: NodeSpec) -> str:
@@ -73,7 +217,7 @@ def check_params_files(ros: Sequence[str]) -> None:
     """
     for flag, path in itertools.pairwise(ros):
         if flag == "--params-file":
-            ParameterFile.read(path)
+            check_ros_parameters(ParameterFile.read(path))
 
 
 def parse(spec: NodeSpec, argv: Sequence[str]) -> list[str]:
@@ -85,7 +229,7 @@ def parse(spec: NodeSpec, argv: Sequence[str]) -> list[str]:
         If a ``--params-file`` cannot be read as a parameter file.
     """
     own, ros = ros_arguments(argv)
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog=spec.name,
         description=help_text(spec),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -93,8 +237,23 @@ def parse(spec: NodeSpec, argv: Sequence[str]) -> list[str]:
         "-r __ns:=/rig1).",
     )
     parser.parse_args(own)
-    check_params_files(ros)
+    check_ros_arguments(ros)
     return ros
 
 
-__all__ = ["ConfigError", "check_params_files", "help_text", "parse", "ros_arguments"]
+__all__ = [
+    "EXIT_CONFIG",
+    "EXIT_FAILURE",
+    "EXIT_OK",
+    "ConfigError",
+    "OneLineParser",
+    "check_params_files",
+    "check_ros_arguments",
+    "check_ros_parameters",
+    "check_ros_value",
+    "fail",
+    "help_text",
+    "one_line",
+    "parse",
+    "ros_arguments",
+]

@@ -29,24 +29,25 @@ from typing import Any, ClassVar
 import rclpy
 from hilc_core.config import ConfigError
 from hilc_core.params import CommonParams
+from rclpy.exceptions import ParameterException
 from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.lifecycle import Node as LifecycleNode
 from rclpy.parameter import Parameter
 from rclpy.utilities import try_shutdown
 
+from ..protocol.labels import RunToken
 from ..protocol.network import configure_ros_network
 from . import cli
 from .diagnostics import Diagnostics
 from .executor import make_executor, spin
 from .spec import NodeSpec
 
+_RCLError: type[Exception] = _rclpy.RCLError
 #: Set by SIGINT and SIGTERM: the node's loops end, and the process shuts down cleanly.
 STOP = threading.Event()
-#: Exit codes: a clean stop, a run that failed, an invalid configuration.
-EXIT_OK = 0
-EXIT_FAILURE = 1
-EXIT_CONFIG = 2
+EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = cli.EXIT_OK, cli.EXIT_FAILURE, cli.EXIT_CONFIG
 
 
 class HilcNode(LifecycleNode):
@@ -63,6 +64,9 @@ class HilcNode(LifecycleNode):
         The node's own configuration (an instance of ``SPEC.config``).
     autostart
         Whether :func:`main` configures and activates the node at start.
+    token
+        The run's token (``run_token``): what the node acts on must carry it, what it
+        publishes is signed with it (docs/SECURITY.md).
     diagnostics
         The node's /diagnostics publisher.
 
@@ -90,6 +94,7 @@ class HilcNode(LifecycleNode):
         self.common: CommonParams = common
         self.config: Any = config
         self.autostart = framework.autostart
+        self.token = RunToken(framework.run_token)
         self.log = self.get_logger()
         self.diagnostics = Diagnostics(self, ",".join(common.joint_names))
         self._active = False
@@ -185,10 +190,12 @@ def main(node_class: type[HilcNode], argv: Sequence[str] | None = None) -> int:
     try:
         ros_args = cli.parse(spec, args)
     except ConfigError as exc:
-        print(f"{spec.name}: invalid configuration: {exc}", file=sys.stderr, flush=True)
-        return EXIT_CONFIG
+        return cli.fail(spec.name, "invalid configuration", exc)
     configure_ros_network()
-    rclpy.init(args=[spec.name, *ros_args])
+    try:
+        rclpy.init(args=[spec.name, *ros_args])
+    except _RCLError as exc:  # what the checks of cli.parse do not foresee
+        return cli.fail(spec.name, "invalid ROS arguments", _rcl_cause(exc))
     # SIGINT and SIGTERM ask the spin loop to end; rclpy shuts down after it, never in the
     # middle of a callback. Neither a KeyboardInterrupt (raised between any two bytecodes,
     # it can land inside a message's constructor while rclpy converts a message: pybind11
@@ -204,9 +211,14 @@ def main(node_class: type[HilcNode], argv: Sequence[str] | None = None) -> int:
         if node.autostart:
             node.start()
         node.run(make_executor(spec.hot_path, node.context))
-    except ConfigError as exc:
-        print(f"{spec.name}: invalid configuration: {exc}", file=sys.stderr, flush=True)
-        code = EXIT_CONFIG
+    except (ConfigError, ParameterException) as exc:
+        code = cli.fail(spec.name, "invalid configuration", exc)
+    except ValueError as exc:
+        if node is not None:
+            raise
+        # rclpy declaring an override it cannot type (an empty list given by a route the
+        # checks do not see)
+        code = cli.fail(spec.name, "invalid configuration", exc)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -215,6 +227,11 @@ def main(node_class: type[HilcNode], argv: Sequence[str] | None = None) -> int:
             node.destroy_node()
         try_shutdown()
     return code
+
+
+def _rcl_cause(exc: Exception) -> str:
+    """rcl's message without its source locations (``, at /project/src/...``)."""
+    return str(exc).split(", at /", 1)[0]
 
 
 __all__ = ["EXIT_CONFIG", "EXIT_FAILURE", "EXIT_OK", "STOP", "HilcNode", "main"]

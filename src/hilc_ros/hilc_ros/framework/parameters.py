@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import difflib
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
-from hilc_core.config import ConfigError, ParamSpec, parameter_specs
+from hilc_core.config import ConfigError, ParamSpec, flatten, from_params, parameter_specs
 from hilc_core.params import CommonParams, node_config
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
@@ -99,6 +99,45 @@ def unknown_parameter(given: Iterable[str], specs: Iterable[ParamSpec], where: s
     )
 
 
+def framework_config(params: Mapping[str, Any], where: str) -> FrameworkParams:
+    """The framework's parameters of a node (``autostart``, ``run_token``), validated.
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter, what was expected and what was given.
+    """
+    framework = from_params(FrameworkParams, params, where=where)
+    if framework.run_token and not framework.run_token.isalnum():
+        raise ConfigError(
+            f"{where}.run_token: expected letters and digits only, got {framework.run_token!r}"
+        )
+    return framework
+
+
+def offline_config(params: Mapping[str, Any], own: type, where: str) -> tuple[CommonParams, Any]:
+    """Validate a node's merged parameters from a file, as the running node will.
+
+    What :func:`declare_configuration` accepts from ROS, offline: the framework's
+    parameters and those rclpy declares itself are checked or set aside, then the rest
+    is :func:`hilc_core.params.node_config`.
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter, what was expected and what was given.
+    """
+    framework_names = {s.name for s in parameter_specs(FrameworkParams)}
+    flat = flatten(params)
+    framework_config({k: v for k, v in flat.items() if k in framework_names}, where)
+    rest = {
+        k: v
+        for k, v in flat.items()
+        if k not in framework_names and k not in _ROS_OWN and not k.startswith("qos_overrides.")
+    }
+    return node_config(rest, own, where)
+
+
 def declare_configuration(node: Node, spec: NodeSpec) -> tuple[CommonParams, Any, FrameworkParams]:
     """Declare every parameter of ``spec`` on ``node`` and validate them.
 
@@ -123,11 +162,9 @@ def declare_configuration(node: Node, spec: NodeSpec) -> tuple[CommonParams, Any
             node.declare_parameter(s.name, _ros_default(s), descriptor(s, final=False))
     values = {s.name: _plain(node.get_parameter(s.name).value) for s in specs}
     framework_names = {s.name for s in parameter_specs(FrameworkParams)}
-    framework = FrameworkParams(**{k: v for k, v in values.items() if k in framework_names})
-    if not isinstance(framework.autostart, bool):
-        raise ConfigError(
-            f"{node.get_name()}.autostart: expected true or false, got {framework.autostart!r}"
-        )
+    framework = framework_config(
+        {k: v for k, v in values.items() if k in framework_names}, node.get_name()
+    )
     own = {k: v for k, v in values.items() if k not in framework_names}
     config: Any
     common, config = node_config(own, spec.config, node.get_name())
@@ -136,4 +173,11 @@ def declare_configuration(node: Node, spec: NodeSpec) -> tuple[CommonParams, Any
     return common, config, framework
 
 
-__all__ = ["all_specs", "declare_configuration", "descriptor", "unknown_parameter"]
+__all__ = [
+    "all_specs",
+    "declare_configuration",
+    "descriptor",
+    "framework_config",
+    "offline_config",
+    "unknown_parameter",
+]

@@ -16,6 +16,13 @@ class FrameworkParams:
         "configure and activate the lifecycle node at start (false: wait for a lifecycle "
         "manager's transitions)",
     )
+    run_token: str = param(
+        "",
+        "the run's token, given to every node by the orchestrator: the node acts only on "
+        "commands, arrays and trial permits whose label ends with run=<token> and signs what "
+        "it publishes with it ('' = an open graph started by hand: everything accepted; "
+        "docs/SECURITY.md)",
+    )
 
 
 @dataclass(frozen=True)

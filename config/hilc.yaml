@@ -143,6 +143,7 @@ learner:
   ros__parameters:
     state_dir: runs/latest/learner     # persisted state: a restarted learner continues from it
     metrics_file: ""                   # JSON lines per update ("" = <state_dir>/metrics.jsonl)
+    bag_dir: runs/latest/bags          # learns only from bags under it (the recorder's output_dir)
     ilc:                               # the nominal model of F1, F2, L_r, L_u is the /** model
       setting: refilc_l+trqilc_l       # none, refilc_l|m, trqilc_l|m, refilc_l+trqilc_l|m
       q_cutoff_hz: 30.0                # Hz, Q_r = Q_u = Q1(z^-1) Q1(z) [P]

@@ -33,7 +33,6 @@ A run directory of ``record`` holds::
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -268,7 +267,7 @@ def record(
         publisher = node.create_publisher(
             Float64MultiArray, names.NEXT_TRIAL, topic_profile(names.NEXT_TRIAL)
         )
-        publisher.publish(pack_feedforward(ff))
+        publisher.publish(pack_feedforward(ff, orchestrator.token))
         progress = _Progress(orchestrator, excitation.n_samples, tl.dt, say)
         orchestrator.wait_until_ready(TRIAL_ID)
         say(f"nodes active, the controller holds the excitation; trial {TRIAL_ID} starts")
@@ -577,18 +576,17 @@ def _fit_and_write(
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``identify`` console script; the exit code (2: bad configuration or data,
     1: the run failed, 130: interrupted)."""
-    parser = argparse.ArgumentParser(
-        prog="identify",
-        description="Identify the joint's nominal model (eqs. 34-40) from one closed-loop "
+    from .cli import positive_float, run_tool, tool_parser
+
+    parser = tool_parser(
+        "identify",
+        "Identify the joint's nominal model (eqs. 34-40) from one closed-loop "
         "identification trial through the hilc node graph.",
-        epilog=(
-            "examples:\n"
-            "  identify record --config config/hilc.yaml --run-dir runs/ident\n"
-            "  identify fit runs/ident/bags/trial_000 --config config/hilc.yaml "
-            "--out runs/ident --sim-config config/hilc.yaml\n"
-            "  identify run --config config/hilc.yaml --run-dir runs/ident"
-        ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        "examples:\n"
+        "  identify record --config config/hilc.yaml --run-dir runs/ident\n"
+        "  identify fit runs/ident/bags/trial_000 --config config/hilc.yaml "
+        "--out runs/ident --sim-config config/hilc.yaml\n"
+        "  identify run --config config/hilc.yaml --run-dir runs/ident",
     )
     sub = parser.add_subparsers(dest="command", required=True)
     config_help = "parameter file (default: the installed one)"
@@ -600,7 +598,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     for p in (rec, both):
         p.add_argument("--run-dir", type=Path, required=True, help="a new run directory")
         p.add_argument(
-            "--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="longest wait for a step [s]"
+            "--timeout",
+            type=positive_float,
+            default=DEFAULT_TIMEOUT_S,
+            help="longest wait for a step [s]",
         )
         p.add_argument("--namespace", default="/", help="the graph's namespace (default /)")
     fit.add_argument("bags", nargs="+", type=Path, help="identification-trial bag directories")
@@ -614,7 +615,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     args = parser.parse_args(argv)
     configure_ros_network()
-    try:
+
+    def body() -> None:
         config = _config(args.config)
         if args.command in ("record", "run"):
             recording = record(
@@ -629,16 +631,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 _fit_and_write([recording.bag], config, recording.run_dir, args.sim_config)
         else:
             _fit_and_write(args.bags, config, args.out, args.sim_config)
-    except (ConfigError, IdentificationError, BagError) as exc:
-        print(f"identify: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"identify: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("identify: interrupted; nodes stopped", file=sys.stderr)
-        return 130
-    return 0
+
+    return run_tool("identify", body, data_errors=(IdentificationError, BagError))
 
 
 if __name__ == "__main__":

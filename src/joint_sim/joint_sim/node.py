@@ -14,6 +14,11 @@ names relative to the node's namespace:
   ``layout.dim[0].label == "sample=<k>"`` names the sample it answers);
 * serves ``joint_sim/reset`` and ``joint_sim/start_trial`` (std_srvs/Trigger).
 
+Strangers (docs/SECURITY.md): with a ``run_token`` (every run the orchestrator starts) it
+acts only on commands whose label ends with ``run=<token>`` (others are counted as
+``stranger_commands`` and never applied) and starts a trial only with a fresh trial permit
+of its run (``orchestrator/trial_permit``), one trial per permit.
+
 It is a lifecycle node: it accepts a trial only while active.
 
 Modes
@@ -71,7 +76,7 @@ from hilc_ros.protocol.stamps import dt_ns
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import Executor
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, UInt32
+from std_msgs.msg import Float64MultiArray, String, UInt32
 from std_srvs.srv import Trigger
 
 from .params import NODE_NAME, SimParams
@@ -108,6 +113,7 @@ class TrialCounters(Counters):
     commands: int = 0
     invalid_commands: int = 0
     ignored_commands: int = 0
+    stranger_commands: int = 0
     late_commands: int = 0
     missing_commands: int = 0
     overruns: int = 0
@@ -160,6 +166,9 @@ class JointSimNode(HilcNode):
         self._hot: Any = None  # realtime: the executor-less node of the command subscription
         self.loop: RealtimeLoop | None = None
         self._executor: Executor | None = None
+        #: The trial of the latest permit of this run, and of the permit a trial last used.
+        self._permit: int | None = None
+        self._permit_used: int | None = None
         self.diagnostics.add("commands", self._status)
 
     # ------------------------------------------------------------------ lifecycle
@@ -204,6 +213,9 @@ class JointSimNode(HilcNode):
             self._torque_sub = self.create_subscription(
                 Float64MultiArray, names.TORQUE_COMMAND, self._on_torque, commands
             )
+        self.create_subscription(
+            String, names.TRIAL_PERMIT, self._on_permit, topic_profile(names.TRIAL_PERMIT)
+        )
         self.create_service(Trigger, names.RESET, self._on_reset)
         self.create_service(Trigger, names.START_TRIAL, self._on_start)
         if not self.realtime:
@@ -319,6 +331,9 @@ class JointSimNode(HilcNode):
 
     def _on_command(self, label: str, values: list[float]) -> None:
         """Lockstep: integrate the awaited sample with its torque, publish the next."""
+        if not self.token.accepts(label):
+            self.stats.stranger_commands += 1
+            return
         if not self._running or labels.value(label, labels.SAMPLE) != self._awaited:
             self.stats.ignored_commands += 1
             return
@@ -340,6 +355,29 @@ class JointSimNode(HilcNode):
         self._publish_sample(reading)
 
     # ------------------------------------------------------------------ services
+    def _on_permit(self, msg: String) -> None:
+        trial = self.token.permitted(msg.data)
+        if trial is None:
+            self.log.warning(
+                f"ignored a {names.TRIAL_PERMIT} that is not this run's: {msg.data[:80]!r}",
+                throttle_duration_sec=_LOG_THROTTLE_S,
+            )
+            return
+        self._permit = trial
+
+    def _permit_refusal(self) -> str | None:
+        """Why ``start_trial`` has no permit now (None: it has one, or the graph is open)."""
+        if self.token.open:
+            return None
+        if self._permit is None:
+            return f"refused: no {names.TRIAL_PERMIT} of this run has arrived"
+        if self._permit == self._permit_used:
+            return (
+                f"refused: the permit of trial {self._permit} was used; its orchestrator "
+                "permits each trial once"
+            )
+        return None
+
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if self._running or self._start_pending:
             response.success = False
@@ -360,6 +398,20 @@ class JointSimNode(HilcNode):
         if self._running or self._start_pending:
             response.success = False
             response.message = "refused: a trial is running"
+            if (
+                not self.token.open
+                and self._permit is not None
+                and self._permit == self._permit_used
+            ):
+                # The permitted trial runs already (the call was repeated, or a stranger
+                # started it first): the caller's trial is the one that runs.
+                response.success = True
+                response.message = f"trial {self._permit} is running"
+            return response
+        refusal = self._permit_refusal()
+        if refusal is not None:
+            response.success = False
+            response.message = refusal
             return response
         wanted = self.sim.lockstep_subscribers
         motor = self._pub_motor.get_subscription_count()
@@ -378,6 +430,7 @@ class JointSimNode(HilcNode):
             )
             return response
         self.stats.reset()
+        self._permit_used = self._permit
         self._aborted = False
         self._k = 0
         self._awaited = self.plant.sample_index
@@ -429,6 +482,9 @@ class JointSimNode(HilcNode):
                 label, values = cdr.parse_float64_multiarray(got[0])
             except ValueError as exc:
                 self._valid_torque(None, str(exc))
+                continue
+            if not self.token.accepts(label):
+                self.stats.stranger_commands += 1
                 continue
             answers = labels.value(label, labels.SAMPLE)
             if answers is None or answers > k:
@@ -496,7 +552,9 @@ class JointSimNode(HilcNode):
         values["running"] = str(self._running).lower()
         if self.loop is not None and self.loop.report is not None:
             values["realtime"] = str(self.loop.report)
-        problems = s.total("invalid_commands", "late_commands", "missing_commands", "overruns")
+        problems = s.total(
+            "invalid_commands", "late_commands", "missing_commands", "overruns", "stranger_commands"
+        )
         what = "trial running" if self._running else ("idle" if self._active else "inactive")
         if self._aborted:
             return Status(ERROR, "the last trial was aborted: no command answered in time", values)

@@ -5,18 +5,23 @@ For each trial i:
 1. wait until every node is *active* (its lifecycle state, ``<node>/get_state``), the
    learner has published ``learner/next_trial`` for trial i and the controller holds
    those arrays (``controller/armed_trial``);
-2. ``joint_sim/reset``, ``recorder/start``, ``joint_sim/start_trial`` (a refusal of what a
+2. publish the permit of trial i (``orchestrator/trial_permit``, latched), then
+   ``joint_sim/reset``, ``recorder/start``, ``joint_sim/start_trial`` (a refusal of what a
    node cannot do *yet* is retried until the timeout);
 3. wait for ``recorder/trial_recorded`` (the bag of trial i), then for the learner's
    ``learner/next_trial`` of trial i + 1.
 
 Every wait checks that the node processes are alive (a node that died is reported at
 once, by name, with the end of its log) and has a timeout.
+
+Strangers (docs/SECURITY.md): each orchestrator draws a run token and gives it to its nodes
+(``-p run_token:=...``); it takes only its own learner's arrays (signed with the token,
+of the run's size) and only bag paths under its run directory; a stranger's message is
+counted in :attr:`Orchestrator.strangers` and otherwise ignored.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import signal
 import time
@@ -25,7 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hilc_ros.protocol import MessageError, configure_ros_network, feedforward_trial_id, names
+from hilc_ros.protocol import MessageError, configure_ros_network, labels, names
+from hilc_ros.protocol.messages import unpack_feedforward
 from hilc_ros.protocol.qos import topic_profile
 
 from .processes import NodeProcess, RunError, stop_processes
@@ -57,6 +63,8 @@ class _RosHandles:
     trigger: Any
     get_state: Any
     next_trial_type: Any
+    permit: Any
+    string_type: Any
 
 
 class Orchestrator:
@@ -100,7 +108,11 @@ class Orchestrator:
         env["PYTHONUNBUFFERED"] = "1"
         env["ROS_LOG_DIR"] = str(self.logs / "ros")
         self.env = env
+        #: The run's token: every node of this orchestrator gets it, and acts only on what
+        #: carries it.
+        self.token = labels.RunToken.new()
         self._ros_args = [] if namespace in ("", "/") else ["-r", f"__ns:={namespace}"]
+        self._ros_args += ["-p", f"run_token:={self.token.token}"]
         self.processes = {
             name: NodeProcess(
                 name, self.params_file, self.logs / f"{name}.log", env, self._ros_args
@@ -116,6 +128,8 @@ class Orchestrator:
         self.n_samples = n_samples
         #: The sample counts of every joint_sim/trial_done received.
         self.trial_done: list[int] = []
+        #: What strangers sent that this orchestrator refused: one line each.
+        self.strangers: list[str] = []
         self._settled = False
         #: When the last trial was started (the nodes ready, before the reset) [monotonic s].
         self.trial_started = time.monotonic()
@@ -173,8 +187,21 @@ class Orchestrator:
             for s in (names.RESET, names.START_TRIAL, names.RECORD_START)
         }
         states = {n: node.create_client(GetState, f"{n}/get_state") for n in self.processes}
+        permit = node.create_publisher(
+            String, names.TRIAL_PERMIT, topic_profile(names.TRIAL_PERMIT)
+        )
         self._handles = _RosHandles(
-            rclpy, context, node, executor, clients, states, Trigger, GetState, Float64MultiArray
+            rclpy,
+            context,
+            node,
+            executor,
+            clients,
+            states,
+            Trigger,
+            GetState,
+            Float64MultiArray,
+            permit,
+            String,
         )
 
     def close(self) -> dict[str, tuple[int, str]]:
@@ -195,12 +222,36 @@ class Orchestrator:
         return self._handles
 
     # -- callbacks
+    def next_trial_of(self, msg: Any) -> int | None:
+        """The trial of a ``learner/next_trial`` message of this run's learner, or None.
+
+        Its layout, sizes (the run's samples per trial), values and token are checked as
+        the controller checks them: a stranger's or a malformed message is recorded in
+        :attr:`strangers` and never taken for the learner's.
+        """
+        try:
+            return unpack_feedforward(msg, None, self.n_samples, self.token).trial_id
+        except MessageError as exc:
+            self.strangers.append(f"{names.NEXT_TRIAL}: {exc}")
+            return None
+
     def _on_next(self, msg: Any) -> None:
-        with contextlib.suppress(MessageError):
-            self.next_trial_id = feedforward_trial_id(msg)
+        trial = self.next_trial_of(msg)
+        if trial is not None:
+            self.next_trial_id = trial
 
     def _on_recorded(self, msg: Any) -> None:
-        self.recorded.append(msg.data)
+        text = str(msg.data)
+        try:
+            inside = Path(text).resolve().is_relative_to(self.run_dir.resolve())
+        except (OSError, ValueError):
+            inside = False
+        if not inside:
+            self.strangers.append(
+                f"{names.TRIAL_RECORDED}: expected a bag under {self.run_dir}, got {text[:200]!r}"
+            )
+            return
+        self.recorded.append(text)
 
     def _on_trial_done(self, msg: Any) -> None:
         self.trial_done.append(int(msg.data))
@@ -311,8 +362,9 @@ class Orchestrator:
         seen: list[int] = []
 
         def on_message(msg: Any) -> None:
-            with contextlib.suppress(MessageError):
-                seen.append(feedforward_trial_id(msg))
+            trial = self.next_trial_of(msg)
+            if trial is not None:
+                seen.append(trial)
 
         node = self.ros.node
         sub = node.create_subscription(
@@ -360,6 +412,7 @@ class Orchestrator:
         done_before = len(self.trial_done)
         learner = self.processes.get(names.LEARNER)
         offset = 0 if learner is None else learner.log_size()
+        self.permit(trial_id)
         self.call(names.RESET)
         recording = self.call(names.RECORD_START)
         # The recorder names the trial it records (that of the arrays it holds): another
@@ -403,6 +456,12 @@ class Orchestrator:
             done, f"waiting for the learner's arrays of trial {trial_id + 1}", log="learner"
         )
         return bag
+
+    def permit(self, trial_id: int) -> None:
+        """Permit trial ``trial_id``: the recorder may open its bag and joint_sim start it,
+        once (``orchestrator/trial_permit``, latched, signed with the run's token)."""
+        text = self.token.sign(labels.label(labels.TRIAL, trial_id))
+        self.ros.permit.publish(self.ros.string_type(data=text))
 
     def restart(self, name: str, sig: int = signal.SIGKILL) -> int:
         """Stop node ``name`` with ``sig`` and start it again; its old exit code.

@@ -18,8 +18,6 @@ A run directory holds::
 
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -67,7 +65,8 @@ def effective_config(
     -------
     HilcConfig
         Validated. The run's own values win over ``overrides``: the learner's
-        ``ilc.setting``, state_dir and metrics_file, the recorder's output_dir, the mode.
+        ``ilc.setting``, state_dir, bag_dir and metrics_file, the recorder's output_dir, the
+        mode.
 
     Raises
     ------
@@ -85,6 +84,7 @@ def effective_config(
         names.RECORDER: {"output_dir": str(run_dir / "bags")},
         names.LEARNER: {
             "state_dir": str(run_dir / "learner"),
+            "bag_dir": str(run_dir / "bags"),
             "metrics_file": str(run_dir / "learner" / DEFAULT_METRICS_FILE),
             "ilc": {"setting": key},
         },
@@ -265,8 +265,9 @@ def run_trials(
     if iterations < 0:
         raise ConfigError(f"iterations: expected an integer >= 0, got {iterations}")
     key = parse_setting(setting).key
-    _prepare_run_dir(run_dir)
+    # Every section is validated before anything is created: a bad file leaves nothing.
     run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
+    _prepare_run_dir(run_dir)
     params_file = run_config.write(
         run_dir / "params.yaml", f"effective parameters of this run (from {config})"
     )
@@ -343,30 +344,29 @@ def _priority_overrides(priority: int) -> dict[str, Mapping[str, Any]]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``run_trials`` CLI; returns the exit code (2: bad configuration, 1: run failed)."""
-    parser = argparse.ArgumentParser(
-        prog="run_trials",
-        description=(
-            "Run an initial trial and N learning iterations of one ILC setting through the "
-            "hilc node graph (joint_sim, controller, recorder, learner as processes)."
-        ),
-        epilog=(
-            "The run directory receives params.yaml, bags/, learner/ (state, metrics.jsonl),\n"
-            "logs/<node>.log and metrics.json.\n\n"
-            "example:\n  run_trials --config config/hilc.yaml --setting refilc_l+trqilc_l "
-            "--iterations 10 --run-dir runs/demo"
-        ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    from ..cli import nonnegative_int, positive_float, priority, run_tool, tool_parser
+
+    parser = tool_parser(
+        "run_trials",
+        "Run an initial trial and N learning iterations of one ILC setting through the "
+        "hilc node graph (joint_sim, controller, recorder, learner as processes).",
+        "The run directory receives params.yaml, bags/, learner/ (state, metrics.jsonl),\n"
+        "logs/<node>.log and metrics.json.\n\n"
+        "example:\n  run_trials --config config/hilc.yaml --setting refilc_l+trqilc_l "
+        "--iterations 10 --run-dir runs/demo",
     )
     parser.add_argument(
         "--config", type=Path, default=None, help="parameter file (default: the installed one)"
     )
     parser.add_argument("--setting", default="refilc_l+trqilc_l", help="ILC setting")
-    parser.add_argument("--iterations", type=int, default=10, help="learning iterations")
+    parser.add_argument(
+        "--iterations", type=nonnegative_int, default=10, help="learning iterations"
+    )
     parser.add_argument("--run-dir", type=Path, required=True, help="a new run directory")
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument(
         "--rt-priority",
-        type=int,
+        type=priority,
         default=0,
         metavar="N",
         help="realtime mode: SCHED_FIFO priority 1-99 of joint_sim and the controller "
@@ -377,11 +377,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--namespace", default="/", help="the graph's namespace, e.g. /rig1 (default /)"
     )
     parser.add_argument(
-        "--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="longest wait for a step [s]"
+        "--timeout",
+        type=positive_float,
+        default=DEFAULT_TIMEOUT_S,
+        help="longest wait for a step [s]",
     )
     args = parser.parse_args(argv)
     configure_ros_network()
-    try:
+
+    def body() -> int:
         summary = run_trials(
             args.config or default_config_path(),
             args.setting,
@@ -393,17 +397,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             timeout_s=args.timeout,
             namespace=args.namespace,
         )
-    except ConfigError as exc:
-        print(f"run_trials: invalid configuration: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"run_trials: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("run_trials: interrupted; nodes stopped", file=sys.stderr)
-        return 130
-    print(
-        f"{summary.setting}: {len(summary.trials)} trials in {summary.wall_time_s:.1f} s; "
-        f"results in {summary.run_dir}"
-    )
-    return 0
+        print(
+            f"{summary.setting}: {len(summary.trials)} trials in {summary.wall_time_s:.1f} s; "
+            f"results in {summary.run_dir}"
+        )
+        return 0
+
+    return run_tool("run_trials", body)

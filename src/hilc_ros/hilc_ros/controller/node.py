@@ -32,6 +32,10 @@ effort controller would. The per-sample topics are taken and published in serial
 form (:mod:`hilc_ros.protocol.cdr`, checked against rclpy at start, ordinary messages
 otherwise): rclpy's conversion of a message costs more than the control law. A watchdog
 commands zero torque once when no encoder sample has arrived for ``watchdog_timeout``.
+
+Strangers (docs/SECURITY.md): with a ``run_token`` it takes arrays only from its run's
+learner (their label ends with ``run=<token>``; others are counted as rejected and never
+held) and signs every command with the token, which joint_sim and the recorder check.
 """
 
 from __future__ import annotations
@@ -238,7 +242,7 @@ class ControllerNode(HilcNode):
     def _on_next_trial(self, msg: Any) -> None:
         """Validate a trial's arrays and hold them pending until the next trial start."""
         try:
-            ff = unpack_feedforward(msg, self.n_joints, self.n_samples)
+            ff = unpack_feedforward(msg, self.n_joints, self.n_samples, self.token)
         except MessageError as exc:
             self.counters.rejected_next_trial += 1
             kept = "none" if self._active_ff is None else f"trial {self._active_ff.trial_id}"
@@ -382,7 +386,7 @@ class ControllerNode(HilcNode):
         if self._torque_pub is None:
             return
         ff = self._active_ff
-        label = command_label_of(sample, None if ff is None else ff.trial_id)
+        label = self.token.sign(command_label_of(sample, None if ff is None else ff.trial_id))
         if self.serialized:
             self._torque_pub.publish(cdr.serialize_float64_multiarray(label, torque.tolist()))
         else:

@@ -19,6 +19,11 @@ class LearnerParams:
     metrics_file: str = param(
         "", "JSON-lines file that receives each update's metrics ('' = <state_dir>/metrics.jsonl)"
     )
+    bag_dir: str = param(
+        "runs/latest/bags",
+        "the node learns only from bags under this directory (the recorder's output_dir); "
+        "a path elsewhere on recorder/trial_recorded is refused",
+    )
     ilc: ILCParams = field(default_factory=ILCParams)
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import traceback
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from hilc_core.config import ConfigError
@@ -80,7 +81,7 @@ class LearnerNode(HilcNode):
         self._publish(self.session.feedforward())
 
     def _publish(self, ff: Feedforward) -> None:
-        self._pub.publish(pack_feedforward(ff))
+        self._pub.publish(pack_feedforward(ff, self.token))
         self.log.info(f"published the arrays of trial {ff.trial_id}")
 
     def _on_recorded(self, msg: String) -> None:
@@ -88,6 +89,12 @@ class LearnerNode(HilcNode):
         if session is None or not self._active:
             return
         path = msg.data
+        outside = self._outside_bag_dir(path)
+        if outside is not None:
+            self._last_error = f"cannot learn from {path[:200]!r}: {outside}"
+            self.log.error(f"{self._last_error}; ignored (state unchanged)")
+            self.diagnostics.publish()
+            return
         if session.already_processed(path):
             self.log.info(f"already learned from {path}; ignored")
             return
@@ -116,6 +123,22 @@ class LearnerNode(HilcNode):
         self.log.info(step.metrics.line())
         self._publish(step.feedforward)
         self.diagnostics.publish()
+
+    def _outside_bag_dir(self, path: str) -> str | None:
+        """Why the learner will not open ``path`` (None: a directory under ``bag_dir``).
+
+        Anyone on the domain can publish a path on ``recorder/trial_recorded``: the
+        learner opens only what lies under the directory it was configured with (after
+        resolving links and ``..``), so a stranger cannot make it read another file.
+        """
+        root = Path(self.params.bag_dir).resolve()
+        try:
+            resolved = Path(path).resolve()
+        except (OSError, ValueError) as exc:
+            return f"not a path ({exc})"
+        if not resolved.is_relative_to(root) or resolved == root:
+            return f"expected a bag directory under bag_dir {root}, got {resolved}"
+        return None
 
     def close(self) -> None:
         if self.session is not None:

@@ -29,13 +29,14 @@ from .errors import MessageError
 from .stamps import stamp_of
 
 
-def pack_feedforward(ff: Feedforward) -> Float64MultiArray:
-    """The ``learner/next_trial`` message of a trial's arrays."""
+def pack_feedforward(ff: Feedforward, token: labels.RunToken | None = None) -> Float64MultiArray:
+    """The ``learner/next_trial`` message of a trial's arrays, signed with ``token``."""
     n_joints, n = ff.motor_reference.shape
+    text = labels.label(labels.TRIAL, ff.trial_id)
     msg = Float64MultiArray()
     msg.layout.dim = [
         MultiArrayDimension(
-            label=labels.label(labels.TRIAL, ff.trial_id), size=2, stride=2 * n_joints * n
+            label=text if token is None else token.sign(text), size=2, stride=2 * n_joints * n
         ),
         MultiArrayDimension(label="joint", size=n_joints, stride=n_joints * n),
         MultiArrayDimension(label="sample", size=n, stride=n),
@@ -45,13 +46,13 @@ def pack_feedforward(ff: Feedforward) -> Float64MultiArray:
     return msg
 
 
-def feedforward_trial_id(msg: Float64MultiArray) -> int:
+def feedforward_trial_id(msg: Float64MultiArray, token: labels.RunToken | None = None) -> int:
     """The trial id of a ``learner/next_trial`` message, its layout checked, its data not.
 
     Raises
     ------
     MessageError
-        If the layout is not the protocol's.
+        If the layout is not the protocol's, or the label lacks ``token`` (a stranger's).
     """
     dims = list(msg.layout.dim)
     names = [d.label for d in dims]
@@ -59,20 +60,29 @@ def feedforward_trial_id(msg: Float64MultiArray) -> int:
         raise MessageError(
             f"next_trial: expected dims ['trial=<id>', 'joint', 'sample'], got {names}"
         )
+    if token is not None and not token.accepts(names[0]):
+        raise MessageError(
+            f"next_trial: expected the label to end with this run's {labels.RUN}=<token>, "
+            f"got {names[0]!r} (not this run's learner)"
+        )
     return labels.required(names[0], labels.TRIAL, "next_trial")
 
 
 def unpack_feedforward(
-    msg: Float64MultiArray, n_joints: int | None = None, n_samples: int | None = None
+    msg: Float64MultiArray,
+    n_joints: int | None = None,
+    n_samples: int | None = None,
+    token: labels.RunToken | None = None,
 ) -> Feedforward:
     """A trial's arrays from a ``learner/next_trial`` message.
 
     Raises
     ------
     MessageError
-        If the layout, the sizes (when given) or the values are not as expected.
+        If the layout, the sizes (when given) or the values are not as expected, or the
+        label lacks ``token`` (when given).
     """
-    trial_id = feedforward_trial_id(msg)
+    trial_id = feedforward_trial_id(msg, token)
     signals, joints, samples = (d.size for d in msg.layout.dim)
     if signals != 2:
         raise MessageError(f"next_trial: expected 2 signals, got {signals}")

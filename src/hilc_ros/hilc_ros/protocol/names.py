@@ -24,6 +24,9 @@ CONTROLLER = "controller"
 RECORDER = "recorder"
 LEARNER = "learner"
 NODES: tuple[str, ...] = (JOINT_SIM, CONTROLLER, RECORDER, LEARNER)
+#: Who publishes the trial permits: the tool that drives the graph (run_trials, experiment,
+#: identify), not a node of its own.
+ORCHESTRATOR = "orchestrator"
 
 # ---------------------------------------------------------------------------- topics
 MOTOR_ENCODER = "joint_sim/motor_encoder"
@@ -34,6 +37,7 @@ TORQUE_COMMAND = "controller/torque_command"
 ARMED_TRIAL = "controller/armed_trial"
 NEXT_TRIAL = "learner/next_trial"
 TRIAL_RECORDED = "recorder/trial_recorded"
+TRIAL_PERMIT = "orchestrator/trial_permit"
 DIAGNOSTICS = "/diagnostics"
 
 # ---------------------------------------------------------------------------- services
@@ -153,6 +157,14 @@ TOPICS: dict[str, Topic] = {
             "absolute path of a finished trial's bag directory",
         ),
         Topic(
+            TRIAL_PERMIT,
+            "std_msgs/msg/String",
+            Qos.LATCHED,
+            ORCHESTRATOR,
+            "trial=<id> run=<token>: the one trial the run's orchestrator lets the recorder "
+            "record and joint_sim start next",
+        ),
+        Topic(
             DIAGNOSTICS,
             "diagnostic_msgs/msg/DiagnosticArray",
             Qos.EVENT,
@@ -202,9 +214,17 @@ def node_topics(node: str) -> tuple[list[Topic], list[Topic], list[Service]]:
 
 #: Who subscribes to what (the graph's edges; the controller never sees the load side).
 SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
-    JOINT_SIM: (TORQUE_COMMAND,),
+    JOINT_SIM: (TORQUE_COMMAND, TRIAL_PERMIT),
     CONTROLLER: (MOTOR_ENCODER, NEXT_TRIAL),
-    RECORDER: (MOTOR_ENCODER, LOAD_ENCODER, GROUND_TRUTH, TORQUE_COMMAND, TRIAL_DONE, NEXT_TRIAL),
+    RECORDER: (
+        MOTOR_ENCODER,
+        LOAD_ENCODER,
+        GROUND_TRUTH,
+        TORQUE_COMMAND,
+        TRIAL_DONE,
+        NEXT_TRIAL,
+        TRIAL_PERMIT,
+    ),
     LEARNER: (TRIAL_RECORDED,),
 }
 
@@ -222,6 +242,7 @@ __all__ = [
     "MOTOR_SIDE",
     "NEXT_TRIAL",
     "NODES",
+    "ORCHESTRATOR",
     "RECORDER",
     "RECORD_START",
     "RECORD_STOP",
@@ -232,6 +253,7 @@ __all__ = [
     "TOPICS",
     "TORQUE_COMMAND",
     "TRIAL_DONE",
+    "TRIAL_PERMIT",
     "TRIAL_RECORDED",
     "Qos",
     "Service",

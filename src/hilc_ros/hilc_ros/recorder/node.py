@@ -20,6 +20,12 @@ absolute path is then published on
 ``recorder/trial_recorded`` (latched, so a late learner still sees the last one).
 ``recorder/stop`` closes a bag early without announcing it. Bag layout, timestamps and
 custom data: :mod:`hilc_ros.bag`.
+
+Strangers (docs/SECURITY.md): with a ``run_token`` it holds only its run's arrays, records
+only commands signed with the token (others are counted as ``stranger_commands``), opens
+a bag only for the trial of its run's latest permit (``orchestrator/trial_permit``, once
+per permit) and refuses ``recorder/stop``: in a run nothing may close a bag but the trial's
+end.
 """
 
 from __future__ import annotations
@@ -141,6 +147,10 @@ class RecorderNode(HilcNode):
         self.dropped = 0
         self.stale_commands = 0
         self.rejected_next_trial = 0
+        self.stranger_commands = 0
+        #: The trial of the latest permit of this run, and of the permit a bag last used.
+        self._permit: int | None = None
+        self._permit_used: int | None = None
         self.bags_complete = 0
         self.bags_incomplete = 0
         self._last_incomplete: str | None = None
@@ -186,6 +196,9 @@ class RecorderNode(HilcNode):
         self._recorded_pub = self.create_publisher(
             String, names.TRIAL_RECORDED, topic_profile(names.TRIAL_RECORDED)
         )
+        self.create_subscription(
+            String, names.TRIAL_PERMIT, self._on_permit, topic_profile(names.TRIAL_PERMIT)
+        )
         self.create_service(Trigger, names.RECORD_START, self._on_start)
         self.create_service(Trigger, names.RECORD_STOP, self._on_stop)
         # One steady timer checks the completion deadline (no timer created per trial).
@@ -202,7 +215,23 @@ class RecorderNode(HilcNode):
         response.success, response.message = ok, text
         return response
 
+    def _on_permit(self, msg: String) -> None:
+        trial = self.token.permitted(msg.data)
+        if trial is None:
+            self.log.warning(f"ignored a {names.TRIAL_PERMIT} that is not this run's")
+            return
+        self._permit = trial
+
     def _on_stop(self, _request: Any, response: Any) -> Any:
+        if not self.token.open:
+            response.success, response.message = (
+                False,
+                (
+                    "refused: this recorder belongs to an orchestrated run, whose bags close "
+                    "at their trial's end only"
+                ),
+            )
+            return response
         if self._bag is None:
             response.success, response.message = False, "no bag is open"
             return response
@@ -219,6 +248,20 @@ class RecorderNode(HilcNode):
                 f"refused: no valid {names.NEXT_TRIAL} has arrived, so which trial to "
                 "record is unknown"
             )
+        if not self.token.open:
+            if self._permit is None:
+                return False, f"refused: no {names.TRIAL_PERMIT} of this run has arrived"
+            b = self._bag
+            if b is not None and self._permit == self._permit_used == b.trial_id:
+                # The call was repeated, or a stranger's came first: the same bag serves.
+                return True, f"recording trial {b.trial_id} to {b.writer.path}"
+            if self._permit == self._permit_used:
+                return False, f"refused: the permit of trial {self._permit} was used"
+            if self._permit != self._next[0].trial_id:
+                return False, (
+                    f"refused: the permit names trial {self._permit}, the arrays held are "
+                    f"trial {self._next[0].trial_id}'s"
+                )
         if self._bag is not None:
             return False, (
                 f"refused: the bag of trial {self._bag.trial_id} ({self._bag.writer.path}) "
@@ -250,6 +293,7 @@ class RecorderNode(HilcNode):
         except bag.BagError as exc:
             return False, f"refused: {exc}"
         writer.write(names.NEXT_TRIAL, 0, raw)
+        self._permit_used = self._permit
         self._bag = _OpenBag(writer, ff.trial_id, self.n_samples, self.sample_topics)
         self.log.info(f"recording trial {ff.trial_id} to {path}")
         return True, f"recording trial {ff.trial_id} to {path}"
@@ -266,7 +310,10 @@ class RecorderNode(HilcNode):
         """Keep the latest valid trial arrays (and their exact bytes, for the bag)."""
         try:
             ff = unpack_feedforward(
-                cdr.deserialize(raw, Float64MultiArray), self.common.n_joints, self.n_samples
+                cdr.deserialize(raw, Float64MultiArray),
+                self.common.n_joints,
+                self.n_samples,
+                self.token,
             )
         except MessageError as exc:
             self.rejected_next_trial += 1
@@ -302,6 +349,9 @@ class RecorderNode(HilcNode):
             label, _values = cdr.parse_float64_multiarray(raw)
         except ValueError:
             label = ""
+        if not self.token.accepts(label):
+            self.stranger_commands += 1  # never in the bag: the learner must not see it
+            return
         trial = labels.parse(label).get(labels.TRIAL)
         if trial is not None and trial != str(b.trial_id):
             self.stale_commands += 1  # another trial's, repaired late by the DDS
@@ -409,6 +459,7 @@ class RecorderNode(HilcNode):
             "bags_incomplete": self.bags_incomplete,
             "dropped_outside_a_bag": self.dropped,
             "stale_commands": self.stale_commands,
+            "stranger_commands": self.stranger_commands,
             "rejected_next_trial": self.rejected_next_trial,
             "output_dir": str(self.output_dir),
         }

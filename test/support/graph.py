@@ -39,7 +39,12 @@ def graph_config(directory: Path, learner: dict[str, Any] | None = None) -> Path
 
 
 def learner_config(directory: Path, state_dir: Path, **learner: Any) -> Path:
-    """A parameter file for a learner started alone, with its state in ``state_dir``."""
+    """A parameter file for a learner started alone, with its state in ``state_dir``.
+
+    Its ``bag_dir`` is the session's temporary directory (``directory``'s grandparent),
+    under which every test's bags are: the learner refuses bags elsewhere.
+    """
+    learner.setdefault("bag_dir", str(Path(directory).resolve().parents[1]))
     return graph_config(directory, {"state_dir": str(state_dir), "metrics_file": "", **learner})
 
 

@@ -17,7 +17,9 @@ names relative to the node's namespace:
 Strangers (docs/SECURITY.md): with a ``run_token`` (every run the orchestrator starts) it
 acts only on commands whose label ends with ``run=<token>`` (others are counted as
 ``stranger_commands`` and never applied) and starts a trial only with a fresh trial permit
-of its run (``orchestrator/trial_permit``), one trial per permit.
+of its run (``orchestrator/trial_permit``), one trial per permit. A reset of a plant that
+is at rest already (no sample integrated since the last reset) changes nothing: a
+stranger's extra reset between trials cannot shift the noise sequence of the run.
 
 It is a lifecycle node: it accepts a trial only while active.
 
@@ -169,6 +171,9 @@ class JointSimNode(HilcNode):
         #: The trial of the latest permit of this run, and of the permit a trial last used.
         self._permit: int | None = None
         self._permit_used: int | None = None
+        #: Reset and no sample integrated since: a further reset would change nothing
+        #: but the noise sequence (the reading at rest draws encoder noise).
+        self._at_rest = False
         self.diagnostics.add("commands", self._status)
 
     # ------------------------------------------------------------------ lifecycle
@@ -278,6 +283,7 @@ class JointSimNode(HilcNode):
     def _step(self, torque: list[float]) -> Reading:
         """Integrate one sample interval with ``torque`` (which the next sample reports)."""
         self._applied = torque
+        self._at_rest = False
         reading = self.plant.step(torque)
         self._k += 1
         self.stats.samples = self._k
@@ -383,7 +389,12 @@ class JointSimNode(HilcNode):
             response.success = False
             response.message = "refused: a trial is running"
             return response
+        if self._at_rest:
+            response.success = True
+            response.message = "plant at rest, t = 0 (already)"
+            return response
         self.plant.reset()
+        self._at_rest = True
         self._hold = [0.0] * self.n_joints
         self._applied = [0.0] * self.n_joints
         response.success = True

@@ -5,8 +5,8 @@ For each trial i:
 1. wait until every node is *active* (its lifecycle state, ``<node>/get_state``), the
    learner has published ``learner/next_trial`` for trial i and the controller holds
    those arrays (``controller/armed_trial``);
-2. publish the permit of trial i (``orchestrator/trial_permit``, latched), then
-   ``joint_sim/reset``, ``recorder/start``, ``joint_sim/start_trial`` (a refusal of what a
+2. ``joint_sim/reset``, ``recorder/start``, the permit of trial i
+   (``orchestrator/trial_permit``, latched), ``joint_sim/start_trial`` (a refusal of what a
    node cannot do *yet* is retried until the timeout);
 3. wait for ``recorder/trial_recorded`` (the bag of trial i), then for the learner's
    ``learner/next_trial`` of trial i + 1.
@@ -412,7 +412,6 @@ class Orchestrator:
         done_before = len(self.trial_done)
         learner = self.processes.get(names.LEARNER)
         offset = 0 if learner is None else learner.log_size()
-        self.permit(trial_id)
         self.call(names.RESET)
         recording = self.call(names.RECORD_START)
         # The recorder names the trial it records (that of the arrays it holds): another
@@ -421,6 +420,9 @@ class Orchestrator:
             raise RunError(
                 f"{names.RECORD_START}: expected to record trial {trial_id}: {recording}"
             )
+        # Permitted only now, with the plant at rest and the bag open: a start_trial that
+        # came from elsewhere between here and the call below starts this same trial.
+        self.permit(trial_id)
         self.call(names.START_TRIAL)
 
         def recorded() -> bool:
@@ -458,8 +460,8 @@ class Orchestrator:
         return bag
 
     def permit(self, trial_id: int) -> None:
-        """Permit trial ``trial_id``: the recorder may open its bag and joint_sim start it,
-        once (``orchestrator/trial_permit``, latched, signed with the run's token)."""
+        """Permit trial ``trial_id``: joint_sim may start it, once
+        (``orchestrator/trial_permit``, latched, signed with the run's token)."""
         text = self.token.sign(labels.label(labels.TRIAL, trial_id))
         self.ros.permit.publish(self.ros.string_type(data=text))
 

@@ -238,7 +238,35 @@ def parse(spec: NodeSpec, argv: Sequence[str]) -> list[str]:
     )
     parser.parse_args(own)
     check_ros_arguments(ros)
+    check_node_section(spec, ros)
     return ros
+
+
+def check_node_section(spec: NodeSpec, ros: Sequence[str]) -> None:
+    """Validate the node's parameters from its ``--params-file`` files before ROS starts.
+
+    The node validates them again once declared (``-p`` overrides included: rcl reads
+    those as YAML 1.2, which this process cannot reproduce exactly); this check makes a
+    bad file as quick to refuse as ``--help``, in the same words.
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter, what was expected and what was given.
+    """
+    from .parameters import offline_config
+
+    args = [a for a in ros if a not in ("--ros-args", "--")]
+    name = spec.name
+    for flag, rule in itertools.pairwise(args):
+        if flag in ("-r", "--remap") and rule.startswith(("__node:=", "__name:=")):
+            name = rule.partition(":=")[2]
+    merged: dict[str, Any] = {}
+    files = [rule for flag, rule in itertools.pairwise(args) if flag == "--params-file"]
+    for path in files:
+        merged.update(flatten(ParameterFile.read(path).node(name)))
+    if files:
+        offline_config(merged, spec.config, name)
 
 
 __all__ = [
@@ -247,6 +275,7 @@ __all__ = [
     "EXIT_OK",
     "ConfigError",
     "OneLineParser",
+    "check_node_section",
     "check_params_files",
     "check_ros_arguments",
     "check_ros_parameters",

@@ -161,8 +161,8 @@ TOPICS: dict[str, Topic] = {
             "std_msgs/msg/String",
             Qos.LATCHED,
             ORCHESTRATOR,
-            "trial=<id> run=<token>: the one trial the run's orchestrator lets the recorder "
-            "record and joint_sim start next",
+            "trial=<id> run=<token>: the one trial the run's orchestrator lets joint_sim "
+            "start next (once)",
         ),
         Topic(
             DIAGNOSTICS,
@@ -223,7 +223,6 @@ SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
         TORQUE_COMMAND,
         TRIAL_DONE,
         NEXT_TRIAL,
-        TRIAL_PERMIT,
     ),
     LEARNER: (TRIAL_RECORDED,),
 }

@@ -22,10 +22,10 @@ absolute path is then published on
 custom data: :mod:`hilc_ros.bag`.
 
 Strangers (docs/SECURITY.md): with a ``run_token`` it holds only its run's arrays, records
-only commands signed with the token (others are counted as ``stranger_commands``), opens
-a bag only for the trial of its run's latest permit (``orchestrator/trial_permit``, once
-per permit) and refuses ``recorder/stop``: in a run nothing may close a bag but the trial's
-end.
+only commands signed with the token (others are counted as ``stranger_commands``), and
+refuses ``recorder/stop``: in a run nothing may close a bag but the trial's end. A repeated
+``recorder/start`` while the bag of the latest arrays' trial is open answers success with
+that bag (a stranger's call that came first cannot make the orchestrator's fail).
 """
 
 from __future__ import annotations
@@ -148,9 +148,6 @@ class RecorderNode(HilcNode):
         self.stale_commands = 0
         self.rejected_next_trial = 0
         self.stranger_commands = 0
-        #: The trial of the latest permit of this run, and of the permit a bag last used.
-        self._permit: int | None = None
-        self._permit_used: int | None = None
         self.bags_complete = 0
         self.bags_incomplete = 0
         self._last_incomplete: str | None = None
@@ -196,9 +193,6 @@ class RecorderNode(HilcNode):
         self._recorded_pub = self.create_publisher(
             String, names.TRIAL_RECORDED, topic_profile(names.TRIAL_RECORDED)
         )
-        self.create_subscription(
-            String, names.TRIAL_PERMIT, self._on_permit, topic_profile(names.TRIAL_PERMIT)
-        )
         self.create_service(Trigger, names.RECORD_START, self._on_start)
         self.create_service(Trigger, names.RECORD_STOP, self._on_stop)
         # One steady timer checks the completion deadline (no timer created per trial).
@@ -214,13 +208,6 @@ class RecorderNode(HilcNode):
         ok, text = self.start_bag()
         response.success, response.message = ok, text
         return response
-
-    def _on_permit(self, msg: String) -> None:
-        trial = self.token.permitted(msg.data)
-        if trial is None:
-            self.log.warning(f"ignored a {names.TRIAL_PERMIT} that is not this run's")
-            return
-        self._permit = trial
 
     def _on_stop(self, _request: Any, response: Any) -> Any:
         if not self.token.open:
@@ -248,20 +235,11 @@ class RecorderNode(HilcNode):
                 f"refused: no valid {names.NEXT_TRIAL} has arrived, so which trial to "
                 "record is unknown"
             )
-        if not self.token.open:
-            if self._permit is None:
-                return False, f"refused: no {names.TRIAL_PERMIT} of this run has arrived"
-            b = self._bag
-            if b is not None and self._permit == self._permit_used == b.trial_id:
-                # The call was repeated, or a stranger's came first: the same bag serves.
-                return True, f"recording trial {b.trial_id} to {b.writer.path}"
-            if self._permit == self._permit_used:
-                return False, f"refused: the permit of trial {self._permit} was used"
-            if self._permit != self._next[0].trial_id:
-                return False, (
-                    f"refused: the permit names trial {self._permit}, the arrays held are "
-                    f"trial {self._next[0].trial_id}'s"
-                )
+        b = self._bag
+        if b is not None and not self.token.open and b.trial_id == self._next[0].trial_id:
+            # The call was repeated, or a stranger's came first: the bag of the trial of
+            # the latest arrays is the one the caller wants.
+            return True, f"recording trial {b.trial_id} to {b.writer.path}"
         if self._bag is not None:
             return False, (
                 f"refused: the bag of trial {self._bag.trial_id} ({self._bag.writer.path}) "
@@ -293,7 +271,6 @@ class RecorderNode(HilcNode):
         except bag.BagError as exc:
             return False, f"refused: {exc}"
         writer.write(names.NEXT_TRIAL, 0, raw)
-        self._permit_used = self._permit
         self._bag = _OpenBag(writer, ff.trial_id, self.n_samples, self.sample_topics)
         self.log.info(f"recording trial {ff.trial_id} to {path}")
         return True, f"recording trial {ff.trial_id} to {path}"

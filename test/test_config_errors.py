@@ -261,7 +261,8 @@ def test_every_executable_as_a_process(name: str, tmp_path: Path, short_config: 
         ((key, value),) = bad.items()
         jobs += [
             (_command(name, config, run, ["-p", f"{typo}:=1.0"]), f"{name}.{typo}: unknown"),
-            (_command(name, config, run, ["-p", f"{key}:={value}"]), f"{named}: expected"),
+            # node-qualified: rcl lets the file's node section win over a global -p
+            (_command(name, config, run, ["-p", f"{name}:{key}:={value}"]), f"{named}: expected"),
         ]
     with ThreadPoolExecutor(max_workers=2) as pool:
         results = list(pool.map(lambda job: _run(job[0]), jobs))

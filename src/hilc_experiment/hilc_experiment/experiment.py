@@ -19,7 +19,6 @@ which the integration tests check).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import importlib.metadata
 import json
@@ -511,17 +510,14 @@ def _resumed_arguments(out: Path) -> tuple[Path, int | None, bool, str, int]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``experiment``: the README's first command."""
-    parser = argparse.ArgumentParser(
-        prog="experiment",
-        description=(
-            "Reproduce the paper's experiment through the hilc ROS 2 node graph and write a "
-            "report: plots, results.json and README.md."
-        ),
-        epilog=(
-            "Examples:\n  experiment --config config/hilc.yaml --out report --sweep\n"
-            "  experiment --mode realtime --rt-priority 50 --out report_rt"
-        ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    from .cli import nonnegative_int, positive_int, priority, run_tool, tool_parser
+
+    parser = tool_parser(
+        "experiment",
+        "Reproduce the paper's experiment through the hilc ROS 2 node graph and write a "
+        "report: plots, results.json and README.md.",
+        "Examples:\n  experiment --config config/hilc.yaml --out report --sweep\n"
+        "  experiment --mode realtime --rt-priority 50 --out report_rt",
     )
     parser.add_argument(
         "--config", type=Path, default=None, help="parameter file (default: the installed one)"
@@ -536,12 +532,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         "arguments and parameters it started with)",
     )
     parser.add_argument(
-        "--iterations", type=int, default=None, help="override experiment.iterations"
+        "--iterations", type=nonnegative_int, default=None, help="override experiment.iterations"
     )
     parser.add_argument(
         "--sweep", action="store_true", help="add the robustness sweep over every sign combination"
     )
-    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="sweep processes")
+    parser.add_argument(
+        "--workers", type=positive_int, default=os.cpu_count() or 1, help="sweep processes"
+    )
     parser.add_argument(
         "--mode",
         choices=("lockstep", "realtime"),
@@ -550,7 +548,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument(
         "--rt-priority",
-        type=int,
+        type=priority,
         default=0,
         metavar="N",
         help="realtime: SCHED_FIFO priority 1-99 of joint_sim and the controller (0: "
@@ -558,9 +556,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     configure_ros_network()
-    try:
-        if args.workers < 1:
-            raise ConfigError(f"--workers: expected an integer >= 1, got {args.workers}")
+
+    def body() -> int:
         results = run_experiment(
             args.config or default_config_path(),
             args.resume or args.out,
@@ -571,18 +568,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             rt_priority=args.rt_priority,
             resume=args.resume is not None,
         )
-    except ConfigError as exc:
-        print(f"experiment: invalid configuration: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:  # writing a result (a full disk)
-        print(f"experiment: {exc}", file=sys.stderr)
-        return 1
-    failed = failures(results)
-    if failed:
-        print(
-            f"experiment: {len(failed)} part(s) failed, the rest is reported:\n"
-            + "\n".join(f"  {k}: {v}" for k, v in failed.items()),
-            file=sys.stderr,
-        )
-        return 1
-    return 0
+        failed = failures(results)
+        if failed:
+            print(
+                f"experiment: {len(failed)} part(s) failed, the rest is reported:\n"
+                + "\n".join(f"  {k}: {v}" for k, v in failed.items()),
+                file=sys.stderr,
+            )
+            return 1
+        return 0
+
+    return run_tool("experiment", body, data_errors=_data_errors())
+
+
+def _data_errors() -> tuple[type[Exception], ...]:
+    """What a bag or an identification refused raises: bad input, not a bug."""
+    from hilc_core.identification import IdentificationError
+    from hilc_ros.bag import BagError
+
+    return (BagError, IdentificationError)

@@ -26,7 +26,6 @@ the learner's next trial. In lockstep the result is bit-identical to an uninterr
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import errno
 import json
@@ -80,7 +79,8 @@ def effective_config(
     -------
     HilcConfig
         Validated. The run's own values win over ``overrides``: the learner's
-        ``ilc.setting``, state_dir and metrics_file, the recorder's output_dir, the mode.
+        ``ilc.setting``, state_dir, bag_dir and metrics_file, the recorder's output_dir, the
+        mode.
 
     Raises
     ------
@@ -98,6 +98,7 @@ def effective_config(
         names.RECORDER: {"output_dir": str(run_dir / "bags")},
         names.LEARNER: {
             "state_dir": str(run_dir / "learner"),
+            "bag_dir": str(run_dir / "bags"),
             "metrics_file": str(run_dir / "learner" / DEFAULT_METRICS_FILE),
             "ilc": {"setting": key},
         },
@@ -344,6 +345,7 @@ def run_trials(
     if iterations < 0:
         raise ConfigError(f"iterations: expected an integer >= 0, got {iterations}")
     key = parse_setting(setting).key
+    # Every section is validated before anything is created: a bad file leaves nothing.
     run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
     metrics_jsonl = run_dir / "learner" / DEFAULT_METRICS_FILE
     summary_path = run_dir / "metrics.json"
@@ -512,19 +514,16 @@ def _priority_overrides(priority: int) -> dict[str, Mapping[str, Any]]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``run_trials`` CLI; returns the exit code (2: bad configuration, 1: run failed)."""
-    parser = argparse.ArgumentParser(
-        prog="run_trials",
-        description=(
-            "Run an initial trial and N learning iterations of one ILC setting through the "
-            "hilc node graph (joint_sim, controller, recorder, learner as processes)."
-        ),
-        epilog=(
-            "The run directory receives params.yaml, bags/, learner/ (state, metrics.jsonl),\n"
-            "logs/<node>.log and metrics.json.\n\n"
-            "example:\n  run_trials --config config/hilc.yaml --setting refilc_l+trqilc_l "
-            "--iterations 10 --run-dir runs/demo"
-        ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    from ..cli import nonnegative_int, positive_float, priority, run_tool, tool_parser
+
+    parser = tool_parser(
+        "run_trials",
+        "Run an initial trial and N learning iterations of one ILC setting through the "
+        "hilc node graph (joint_sim, controller, recorder, learner as processes).",
+        "The run directory receives params.yaml, bags/, learner/ (state, metrics.jsonl),\n"
+        "logs/<node>.log and metrics.json.\n\n"
+        "example:\n  run_trials --config config/hilc.yaml --setting refilc_l+trqilc_l "
+        "--iterations 10 --run-dir runs/demo",
     )
     parser.add_argument(
         "--config", type=Path, default=None, help="parameter file (default: the installed one)"
@@ -532,7 +531,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--setting", default="refilc_l+trqilc_l", help="ILC setting")
     parser.add_argument(
         "--iterations",
-        type=int,
+        type=nonnegative_int,
         default=None,
         help="learning iterations (default 10, or the resumed run's)",
     )
@@ -548,7 +547,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument(
         "--rt-priority",
-        type=int,
+        type=priority,
         default=0,
         metavar="N",
         help="realtime mode: SCHED_FIFO priority 1-99 of joint_sim and the controller "
@@ -559,42 +558,42 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--namespace", default="/", help="the graph's namespace, e.g. /rig1 (default /)"
     )
     parser.add_argument(
-        "--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="longest wait for a step [s]"
+        "--timeout",
+        type=positive_float,
+        default=DEFAULT_TIMEOUT_S,
+        help="longest wait for a step [s]",
     )
     args = parser.parse_args(argv)
     configure_ros_network()
-    try:
-        if args.resume is not None:
-            summary = resume_run(
-                args.resume,
-                progress=lambda report: print(report, flush=True),
-                timeout_s=args.timeout,
-                iterations=args.iterations,
-            )
-        else:
-            summary = run_trials(
-                args.config or default_config_path(),
-                args.setting,
-                10 if args.iterations is None else args.iterations,
-                args.run_dir,
-                mode=args.mode,
-                overrides=_priority_overrides(args.rt_priority),
-                progress=lambda report: print(report, flush=True),
-                timeout_s=args.timeout,
-                namespace=args.namespace,
-            )
-    except ConfigError as exc:
-        print(f"run_trials: invalid configuration: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        where = args.resume or args.run_dir
-        print(f"run_trials: {exc}\n(continue with: run_trials --resume {where})", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("run_trials: interrupted; nodes stopped", file=sys.stderr)
-        return 130
-    print(
-        f"{summary.setting}: {len(summary.trials)} trials in {summary.wall_time_s:.1f} s; "
-        f"results in {summary.run_dir}"
-    )
-    return 0
+
+    def body() -> int:
+        try:
+            if args.resume is not None:
+                summary = resume_run(
+                    args.resume,
+                    progress=lambda report: print(report, flush=True),
+                    timeout_s=args.timeout,
+                    iterations=args.iterations,
+                )
+            else:
+                summary = run_trials(
+                    args.config or default_config_path(),
+                    args.setting,
+                    10 if args.iterations is None else args.iterations,
+                    args.run_dir,
+                    mode=args.mode,
+                    overrides=_priority_overrides(args.rt_priority),
+                    progress=lambda report: print(report, flush=True),
+                    timeout_s=args.timeout,
+                    namespace=args.namespace,
+                )
+        except RunError as exc:
+            where = args.resume or args.run_dir
+            raise RunError(f"{exc}\n(continue with: run_trials --resume {where})") from None
+        print(
+            f"{summary.setting}: {len(summary.trials)} trials in {summary.wall_time_s:.1f} s; "
+            f"results in {summary.run_dir}"
+        )
+        return 0
+
+    return run_tool("run_trials", body)

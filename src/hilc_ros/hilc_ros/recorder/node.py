@@ -28,6 +28,12 @@ absolute path is then published on
 ``recorder/trial_recorded`` (latched, so a late learner still sees the last one).
 ``recorder/stop`` closes a bag early without announcing it. Bag layout, timestamps and
 custom data: :mod:`hilc_ros.bag`.
+
+Strangers (docs/SECURITY.md): with a ``run_token`` it holds only its run's arrays, records
+only commands signed with the token (others are counted as ``stranger_commands``), and
+refuses ``recorder/stop``: in a run nothing may close a bag but the trial's end. A repeated
+``recorder/start`` while the bag of the latest arrays' trial is open answers success with
+that bag (a stranger's call that came first cannot make the orchestrator's fail).
 """
 
 from __future__ import annotations
@@ -152,6 +158,7 @@ class RecorderNode(HilcNode):
         self.dropped = 0
         self.stale_commands = 0
         self.rejected_next_trial = 0
+        self.stranger_commands = 0
         self.bags_complete = 0
         self.bags_incomplete = 0
         self._last_incomplete: str | None = None
@@ -218,6 +225,15 @@ class RecorderNode(HilcNode):
         return response
 
     def _on_stop(self, _request: Any, response: Any) -> Any:
+        if not self.token.open:
+            response.success, response.message = (
+                False,
+                (
+                    "refused: this recorder belongs to an orchestrated run, whose bags close "
+                    "at their trial's end only"
+                ),
+            )
+            return response
         if self._bag is None:
             response.success, response.message = False, "no bag is open"
             return response
@@ -234,6 +250,11 @@ class RecorderNode(HilcNode):
                 f"refused: no valid {names.NEXT_TRIAL} has arrived, so which trial to "
                 "record is unknown"
             )
+        b = self._bag
+        if b is not None and not self.token.open and b.trial_id == self._next[0].trial_id:
+            # The call was repeated, or a stranger's came first: the bag of the trial of
+            # the latest arrays is the one the caller wants.
+            return True, f"recording trial {b.trial_id} to {b.writer.path}"
         if self._bag is not None:
             return False, (
                 f"refused: the bag of trial {self._bag.trial_id} ({self._bag.writer.path}) "
@@ -284,7 +305,10 @@ class RecorderNode(HilcNode):
         """Keep the latest valid trial arrays (and their exact bytes, for the bag)."""
         try:
             ff = unpack_feedforward(
-                cdr.deserialize(raw, Float64MultiArray), self.common.n_joints, self.n_samples
+                cdr.deserialize(raw, Float64MultiArray),
+                self.common.n_joints,
+                self.n_samples,
+                self.token,
             )
         except MessageError as exc:
             self.rejected_next_trial += 1
@@ -321,6 +345,9 @@ class RecorderNode(HilcNode):
             label, _values = cdr.parse_float64_multiarray(raw)
         except ValueError:
             label = ""
+        if not self.token.accepts(label):
+            self.stranger_commands += 1  # never in the bag: the learner must not see it
+            return
         trial = labels.parse(label).get(labels.TRIAL)
         if trial is not None and trial != str(b.trial_id):
             self.stale_commands += 1  # another trial's, repaired late by the DDS
@@ -454,6 +481,7 @@ class RecorderNode(HilcNode):
             "bags_incomplete": self.bags_incomplete,
             "dropped_outside_a_bag": self.dropped,
             "stale_commands": self.stale_commands,
+            "stranger_commands": self.stranger_commands,
             "rejected_next_trial": self.rejected_next_trial,
             "output_dir": str(self.output_dir),
         }

@@ -411,3 +411,38 @@ def test_unanswered_samples_do_not_hold_a_bag_back(rig: tuple[Fake, Any, Path]) 
         if n - 1 in skip:  # no answer to the last sample: the bag waited for it
             assert took >= COMPLETION_TIMEOUT
     assert fake.h.spin_until(lambda: fake.status is not None and fake.status[0] == 0)
+
+
+def test_a_lost_ground_truth_sample_keeps_the_bag_incomplete(
+    rig: tuple[Fake, Any, Path],
+) -> None:
+    """Completeness covers every recorded topic, the ground truth too (issue 14: a bag was
+    announced complete with 191 ground-truth samples missing); and every message the
+    recorder stored is exact CDR, which rosbags' typestore decodes."""
+    from hilc_ros.protocol import pack_feedforward
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    fake, proc, _bags = rig
+    n = fake.common.n_samples
+    zeros = np.zeros((1, n))
+    fake.next_pub.publish(pack_feedforward(Feedforward(6, zeros, zeros)))
+    assert fake.h.spin_until(lambda: "trial 6 arrays received" in proc.log())
+    assert fake.start().success
+    announced = len(fake.recorded)
+    fake.publish_trial(make_trial(n, seed=6), skip={TRUTH: {5}})
+    assert fake.h.spin_until(lambda: len(fake.recorded) > announced, 20.0), proc.log()
+    path = Path(fake.recorded[-1])
+    assert path.name == "trial_006"
+    assert f"{TRUTH}: 1 missing, first at sample 5" in proc.log()
+    custom = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"][
+        "custom_data"
+    ]
+    assert custom["hilc.closed_by"] == "timeout"
+    assert json.loads(custom["hilc.missing"]) == {TRUTH: {"missing": 1, "first": 5}}
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(path) as reader:
+        decoded = sum(
+            1 for c, _t, raw in reader.messages() if store.deserialize_cdr(raw, c.msgtype)
+        )
+        assert decoded == reader.message_count == 4 * n - 1 + 2

@@ -127,6 +127,7 @@ class JointStateTemplate:
 
 
 _U32_LE = struct.Struct("<I")
+_U32_BE = struct.Struct(">I")
 _ONE_DIM_LE = b"\x00\x01\x00\x00\x01\x00\x00\x00"
 
 
@@ -280,13 +281,26 @@ def _strings_end(data: bytes, e: str, o: int, count: int) -> int:
 
 
 def _joint_state_end(data: bytes, e: str) -> int:
-    o = _strings_end(data, e, 12, 1)  # header.stamp, header.frame_id
-    o = _align(o, 4)
-    (n_names,) = struct.unpack_from(e + "I", data, o)
-    o = _strings_end(data, e, o + 4, n_names)
+    # One function, no helpers: the recorder calls it for every sample it stores.
+    u32 = _U32_LE.unpack_from if e == "<" else _U32_BE.unpack_from
+    o = 12  # after the encapsulation and header.stamp; offsets relative to the buffer
+    (length,) = u32(data, o)  # header.frame_id
+    o += 4 + length
+    o += (-o) & 3
+    (count,) = u32(data, o)
+    o += 4
+    for _ in range(count):  # name[]
+        o += (-o) & 3
+        (length,) = u32(data, o)
+        o += 4 + length
     for _ in range(3):  # position, velocity, effort
-        o = _sequence_end(data, e, o, 8)
-    return o
+        o += (-o) & 3
+        (count,) = u32(data, o)
+        o += 4
+        if count:
+            o += (4 - o) & 7  # align 8 relative to the payload at byte 4
+            o += 8 * count
+    return int(o)
 
 
 def _float64_multiarray_end(data: bytes, e: str) -> int:

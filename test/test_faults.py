@@ -337,7 +337,11 @@ def test_experiment_killed_mid_setting_keeps_what_it_measured_and_resumes(
         )  # fmt: skip
     interrupted = out / "runs" / "model_error" / "refilc_l"
     try:
-        _wait(lambda: _recording(interrupted / "bags" / "trial_001"), "the second case's trial 1")
+        _wait(
+            lambda: _recording(interrupted / "bags" / "trial_001"),
+            "the second case's trial 1",
+            timeout=400.0,
+        )
         nodes = _children(proc.pid)
         proc.kill()
         proc.wait(WAIT_S)

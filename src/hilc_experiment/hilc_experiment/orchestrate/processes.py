@@ -6,15 +6,16 @@ there is no index (a development virtual environment, whose pip-installed consol
 live in its ``bin/``), the console script next to the running interpreter is used.
 
 A node must not outlive its orchestrator (a node left running would meet the next run on
-the same domain, and a learner would go on learning): each child asks the kernel for
-SIGTERM when its parent dies (``PR_SET_PDEATHSIG``, set between fork and exec), and the
-node itself checks that its parent is still the orchestrator named in
-``HILC_PARENT_PID`` (:func:`hilc_ros.framework.executor.orphaned`).
+the same domain, and a learner would go on learning): the orchestrator names itself in
+the child's ``HILC_PARENT_PID``; the node asks the kernel for SIGTERM when its parent dies
+(``PR_SET_PDEATHSIG``) and checks that its parent is still that process
+(:mod:`hilc_ros.framework.executor`). Not between fork and exec (``preexec_fn``): Python
+code in the child of a multithreaded parent (rclpy's threads) can deadlock there, and a
+node that never starts is worse.
 """
 
 from __future__ import annotations
 
-import ctypes
 import os
 import signal
 import subprocess
@@ -36,22 +37,6 @@ PACKAGES = {
 #: Grace periods of the shutdown: after SIGINT, then after SIGTERM [s].
 STOP_GRACE_S = (10.0, 3.0)
 _LOG_TAIL_LINES = 15
-
-
-#: prctl(2) option: the signal the calling process gets when its parent dies.
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent(parent: int) -> None:
-    """In the child, before exec: SIGTERM when the parent dies (Linux; elsewhere the
-    node's own parent check remains)."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    except (OSError, AttributeError):
-        return
-    if os.getppid() != parent:  # the parent died before the request took effect
-        os._exit(1)
 
 
 class RunError(RuntimeError):
@@ -151,7 +136,6 @@ class NodeProcess:
                 stderr=subprocess.STDOUT,
                 env=env,
                 start_new_session=True,
-                preexec_fn=lambda: _die_with_parent(parent),
             )
 
     @property

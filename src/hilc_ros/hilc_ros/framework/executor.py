@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import os
+import signal
 import threading
 import time
 import traceback
@@ -36,6 +39,24 @@ def make_executor(hot_path: bool, context: Context | None = None) -> Executor:
     if hot_path:
         return EventsExecutor(context=context)
     return SingleThreadedExecutor(context=context)
+
+
+#: prctl(2) option: the signal the calling process gets when its parent dies.
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """If an orchestrator started this process (``HILC_PARENT_PID``): SIGTERM when it dies.
+
+    ``PR_SET_PDEATHSIG`` (Linux; elsewhere :func:`orphaned` remains). Set by the node
+    itself, after exec: the orchestrator's rclpy threads make Python code between fork and
+    exec unsafe. A parent that died before this call is caught by the check that follows
+    (the process is re-parented at once).
+    """
+    if not os.environ.get(PARENT_ENV):
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
 
 
 def orphaned() -> bool:
@@ -119,8 +140,9 @@ def spin(
     which is logged and counted (``node.callback_failures``); ending the node would cost
     the trial and everything in flight.
     """
+    die_with_parent()
     failures = failures_of(node)
-    next_parent_check = time.monotonic() + PARENT_CHECK_S
+    next_parent_check = time.monotonic()
     executor.add_node(node)
     try:
         while node.context.ok() and not (stop is not None and stop.is_set()):
@@ -150,6 +172,7 @@ __all__ = [
     "PARENT_ENV",
     "SPIN_TIMEOUT_S",
     "CallbackFailures",
+    "die_with_parent",
     "failures_of",
     "guarded",
     "make_executor",

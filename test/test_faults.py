@@ -1,8 +1,9 @@
 """Faults injected as a user would meet them, with real processes (docs/FAULTS.md).
 
 One uninterrupted lockstep run is the reference. Then one run is interrupted again and
-again: each node, and ``run_trials`` itself, SIGKILLed in the middle of a trial (the
-trial's bag open and holding data), each time continued with ``run_trials --resume``;
+again: every node, and ``run_trials`` itself, SIGKILLed in the middle of a trial (the
+trial's bag open and holding data; the recorder alone, then joint_sim, the controller and
+the learner at once, then run_trials), each time continued with ``run_trials --resume``;
 the finished run must be bit-identical to the reference (every trial's metrics, every
 bag's signals, the learner's arrays). A full disk while a bag is written, and a live
 bag read by every reader, use the same reference.
@@ -131,10 +132,10 @@ def reference(tmp_path_factory: pytest.TempPathFactory, support: Any) -> Path:
 
 
 def _interrupt(
-    args: list[str], run_dir: Path, log: Path, victim: str, trial: int
+    args: list[str], run_dir: Path, log: Path, victims: tuple[str, ...], trial: int
 ) -> tuple[int, dict[str, int]]:
-    """Start run_trials, SIGKILL ``victim`` while trial ``trial`` is being recorded; the
-    exit code of run_trials and the nodes it had started."""
+    """Start run_trials, SIGKILL ``victims`` at once while trial ``trial`` is being
+    recorded; the exit code of run_trials and the nodes it had started."""
     proc = _run(args, log)
     bag = run_dir / "bags" / f"trial_{trial:03d}"
     try:
@@ -144,7 +145,8 @@ def _interrupt(
         _wait(lambda: _recording(bag) or proc.poll() is not None, f"{bag} being recorded")
         assert proc.poll() is None, log.read_text()
         assert set(nodes) == set(NODES), nodes
-        os.kill(proc.pid if victim == "run_trials" else nodes[victim], signal.SIGKILL)
+        for victim in victims:
+            os.kill(proc.pid if victim == "run_trials" else nodes[victim], signal.SIGKILL)
         code = proc.wait(WAIT_S)
     finally:
         if proc.poll() is None:
@@ -164,17 +166,20 @@ def test_sigkill_of_each_node_and_of_run_trials_then_resume_is_bit_identical(
     log = tmp_path / "run_trials.log"
     first = ["--config", str(config), "--iterations", str(ITERATIONS), "--run-dir", str(run_dir)]
     resume = ["--resume", str(run_dir)]
-    for i, victim in enumerate(("recorder", "joint_sim", "controller", "learner", "run_trials")):
-        code, nodes = _interrupt(first if i == 0 else resume, run_dir, log, victim, ITERATIONS)
+    # The recorder alone (its bag must stay open), the three others at once (one run fewer
+    # each: the resume must cope with all three), then run_trials itself.
+    faults = (("recorder",), ("joint_sim", "controller", "learner"), ("run_trials",))
+    for i, victims in enumerate(faults):
+        code, nodes = _interrupt(first if i == 0 else resume, run_dir, log, victims, ITERATIONS)
         text = log.read_text()
-        if victim == "run_trials":
+        if victims == ("run_trials",):
             assert code == -signal.SIGKILL
             # Every node ends with its orchestrator (PR_SET_PDEATHSIG, and its own check).
             pids = list(nodes.values())
             _wait(lambda pids=pids: not any(map(_alive, pids)), "the orphaned nodes to end")
         else:
             assert code == 1, text
-            assert f"{victim} was killed by signal 9" in text
+            assert any(f"{v} was killed by signal 9" in text for v in victims), text
             assert f"run_trials --resume {run_dir}" in text
             assert "Traceback" not in text
         metrics = json.loads((run_dir / "metrics.json").read_text())
@@ -185,7 +190,7 @@ def test_sigkill_of_each_node_and_of_run_trials_then_resume_is_bit_identical(
     # Every interrupted trial's bag was set aside (moved, never deleted) and rerun; the
     # recorder's was left open (it never closed it) and still holds what it had flushed.
     aside = sorted(p.name for p in (run_dir / "set_aside").iterdir())
-    assert aside == [f"trial_{ITERATIONS:03d}.{n}" for n in range(5)]
+    assert aside == [f"trial_{ITERATIONS:03d}.{n}" for n in range(len(faults))]
     from hilc_ros.bag import is_open, read_metadata
 
     assert is_open(read_metadata(run_dir / "set_aside" / aside[0])["custom_data"])

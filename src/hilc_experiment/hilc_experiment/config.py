@@ -178,6 +178,14 @@ class HilcConfig:
         # read, and each node's section as the node validates it (framework parameters
         # included).
         check_ros_parameters(file)
+        for section in file.sections:
+            if "run_token" in file.section(section):
+                # rcl lets a node's section of the file win over the orchestrator's -p: the
+                # node would refuse everything its run sends it
+                raise ConfigError(
+                    f"{section}.run_token: expected no run_token in a tool's parameter file "
+                    "(each run draws its own and gives it to its nodes)"
+                )
         common, sim = offline_config(file.node(names.JOINT_SIM), SimParams, names.JOINT_SIM)
         _, controller = offline_config(
             file.node(names.CONTROLLER), ControllerParams, names.CONTROLLER

@@ -73,7 +73,7 @@ from hilc_ros.framework import ERROR, OK, STOP, WARN, Counters, HilcNode, NodeSp
 from hilc_ros.framework import main as run_node
 from hilc_ros.framework.realtime import RealtimeLoop, hot_path_node
 from hilc_ros.protocol import cdr, labels, names
-from hilc_ros.protocol.qos import topic_profile
+from hilc_ros.protocol.qos import reader_profile, topic_profile
 from hilc_ros.protocol.stamps import dt_ns
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import Executor
@@ -219,7 +219,7 @@ class JointSimNode(HilcNode):
                 Float64MultiArray, names.TORQUE_COMMAND, self._on_torque, commands
             )
         self.create_subscription(
-            String, names.TRIAL_PERMIT, self._on_permit, topic_profile(names.TRIAL_PERMIT)
+            String, names.TRIAL_PERMIT, self._on_permit, reader_profile(names.TRIAL_PERMIT)
         )
         self.create_service(Trigger, names.RESET, self._on_reset)
         self.create_service(Trigger, names.START_TRIAL, self._on_start)

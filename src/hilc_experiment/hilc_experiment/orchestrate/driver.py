@@ -33,7 +33,7 @@ from typing import Any
 
 from hilc_ros.protocol import MessageError, configure_ros_network, labels, names
 from hilc_ros.protocol.messages import unpack_feedforward
-from hilc_ros.protocol.qos import topic_profile
+from hilc_ros.protocol.qos import reader_profile, topic_profile
 
 from .processes import NodeProcess, RunError, stop_processes
 
@@ -177,14 +177,14 @@ class Orchestrator:
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         node.create_subscription(
-            Float64MultiArray, names.NEXT_TRIAL, self._on_next, topic_profile(names.NEXT_TRIAL)
+            Float64MultiArray, names.NEXT_TRIAL, self._on_next, reader_profile(names.NEXT_TRIAL)
         )
         # VOLATILE readers match latched writers too; this node exists before the first
         # bag, so it misses none.
         events = topic_profile(names.TRIAL_DONE)
         node.create_subscription(String, names.TRIAL_RECORDED, self._on_recorded, events)
         node.create_subscription(
-            UInt32, names.ARMED_TRIAL, self._on_armed, topic_profile(names.ARMED_TRIAL)
+            UInt32, names.ARMED_TRIAL, self._on_armed, reader_profile(names.ARMED_TRIAL)
         )
         node.create_subscription(UInt32, names.TRIAL_DONE, self._on_trial_done, events)
         clients = {
@@ -375,7 +375,7 @@ class Orchestrator:
 
         node = self.ros.node
         sub = node.create_subscription(
-            self.ros.next_trial_type, names.NEXT_TRIAL, on_message, topic_profile(names.NEXT_TRIAL)
+            self.ros.next_trial_type, names.NEXT_TRIAL, on_message, reader_profile(names.NEXT_TRIAL)
         )
         try:
             self.spin_until(lambda: trial_id in seen, doing, log="learner")

@@ -75,7 +75,7 @@ from ..framework import main as run_node
 from ..framework.realtime import RealtimeLoop, SampleWaiter, gc_paused, hot_path_node
 from ..protocol import MessageError, cdr, names, sample_of_ns, unpack_feedforward
 from ..protocol.messages import command_label_of, set_torque, torque_message
-from ..protocol.qos import topic_profile
+from ..protocol.qos import reader_profile, topic_profile
 from ..protocol.stamps import dt_ns
 from .config import ControllerParams
 
@@ -203,7 +203,7 @@ class ControllerNode(HilcNode):
             Float64MultiArray,
             names.NEXT_TRIAL,
             self._on_next_trial,
-            topic_profile(names.NEXT_TRIAL),
+            reader_profile(names.NEXT_TRIAL),
         )
         self.serialized = cdr.usable(self.log.warning)
         decode = cdr.parse_joint_state_named if self.serialized else decode_joint_state

@@ -30,7 +30,7 @@ from ..bag import BagError
 from ..framework import ERROR, OK, WARN, HilcNode, NodeSpec, Status
 from ..framework import main as run_node
 from ..protocol import names, pack_feedforward
-from ..protocol.qos import topic_profile
+from ..protocol.qos import reader_profile, topic_profile
 from .config import LearnerParams
 from .session import LearnerSession
 
@@ -73,7 +73,7 @@ class LearnerNode(HilcNode):
             Float64MultiArray, names.NEXT_TRIAL, topic_profile(names.NEXT_TRIAL)
         )
         self.create_subscription(
-            String, names.TRIAL_RECORDED, self._on_recorded, topic_profile(names.TRIAL_RECORDED)
+            String, names.TRIAL_RECORDED, self._on_recorded, reader_profile(names.TRIAL_RECORDED)
         )
 
     def activate(self) -> None:

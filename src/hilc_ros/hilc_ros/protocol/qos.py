@@ -10,7 +10,8 @@ Every topic is RELIABLE. Three kinds (:class:`hilc_ros.protocol.names.Qos`):
   machine) must lose none;
 * events and status: KEEP_LAST 100, VOLATILE;
 * latched values (the next trial's arrays, the last bag): TRANSIENT_LOCAL, depth 1, so
-  that a node that starts later still gets the latest one.
+  that a node that starts later still gets the latest one; their readers keep 100
+  (:func:`reader_profile`).
 """
 
 from __future__ import annotations
@@ -57,6 +58,21 @@ def profile(kind: Qos, n_samples: int = 0) -> QoSProfile:
 def topic_profile(topic: str, n_samples: int = 0) -> QoSProfile:
     """The rclpy QoS profile of a protocol topic."""
     return profile(TOPICS[topic].qos, n_samples)
+
+
+def reader_profile(topic: str, n_samples: int = 0) -> QoSProfile:
+    """The QoS profile of a subscription to a protocol topic.
+
+    A latched topic's readers keep :data:`DEPTH` messages, not one: a writer stores one
+    for late joiners, but a reader of depth 1 loses a message it has not taken yet to the
+    next one, and anyone on the domain can publish there (a burst of strangers' arrays
+    right after the learner's would evict the learner's before the node checked any).
+    Compatible with every writer of the topic (depth is no part of QoS matching).
+    """
+    qos = topic_profile(topic, n_samples)
+    if TOPICS[topic].qos is Qos.LATCHED:
+        qos.depth = DEPTH
+    return qos
 
 
 def bag_profile(topic: str, n_samples: int) -> BagQos:

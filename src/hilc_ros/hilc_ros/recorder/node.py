@@ -54,7 +54,7 @@ from .. import bag
 from ..framework import ERROR, OK, WARN, HilcNode, NodeSpec, Status, guarded
 from ..framework import main as run_node
 from ..protocol import MessageError, cdr, labels, names, unpack_feedforward
-from ..protocol.qos import bag_profile, offered_profile, topic_profile
+from ..protocol.qos import bag_profile, offered_profile, reader_profile, topic_profile
 from ..protocol.stamps import dt_ns
 from .config import RecorderParams
 
@@ -178,7 +178,7 @@ class RecorderNode(HilcNode):
             Float64MultiArray,
             names.NEXT_TRIAL,
             guarded(self, self._on_next_trial),
-            topic_profile(names.NEXT_TRIAL),
+            reader_profile(names.NEXT_TRIAL),
             raw=True,
         )
         self._sample_subs: dict[str, Any] = {}

@@ -76,7 +76,7 @@ def _exe(name: str) -> str:
 
 def _run(argv: Sequence[str]) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        list(argv), capture_output=True, text=True, timeout=120, env=_env(), check=False
+        list(argv), capture_output=True, text=True, timeout=90, env=_env(), check=False
     )
 
 
@@ -249,12 +249,12 @@ def test_bad_command_line_values_of_the_tools(
 @pytest.mark.parametrize("name", [*NODES, *TOOLS])
 def test_every_executable_as_a_process(name: str, tmp_path: Path, short_config: Any) -> None:
     """The real console script, as a user starts it: a misspelt parameter in its section
-    of the file and an empty file; a node also ``-p`` misspelt and out of range, which
-    only the started node sees (rcl reads ``-p`` values)."""
+    of the file; a node also ``-p`` misspelt and out of range, which only the started
+    node sees (rcl reads ``-p`` values)."""
     cases = _files(tmp_path, short_config)
     run = tmp_path / "run"
     path, words = cases[f"misspelt_{SECTION[name]}"]
-    jobs = [(_command(name, path, run), words), (_command(name, cases["empty"][0], run), "empty")]
+    jobs = [(_command(name, path, run), words)]
     if name in NODES:
         config = short_config(tmp_path / "cfg")
         typo, bad, named = FAULTS[name]

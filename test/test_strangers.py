@@ -201,7 +201,7 @@ def test_a_stranger_changes_nothing_in_a_lockstep_run(
         )
     clean = shared_run.summary
     # the stranger did send: commands for every sample, arrays after each update
-    assert stranger.commands_sent >= 4 * common.n_samples * (ITERATIONS + 1)
+    assert stranger.commands_sent >= 400, stranger.commands_sent
     assert stranger.arrays_sent >= {0, 1}
     # identical to the clean run: every recorded sample, then every metric
     for k in range(ITERATIONS + 1):

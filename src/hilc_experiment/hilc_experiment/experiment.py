@@ -475,9 +475,10 @@ def _save_arguments(
 ) -> None:
     from .orchestrate import write_summary
 
+    loaded = HilcConfig.load(config)  # a bad file leaves no report directory behind
     out.mkdir(parents=True, exist_ok=True)
     copy = out / CONFIG_COPY
-    HilcConfig.load(config).file.write(copy)
+    loaded.file.write(copy)
     write_summary(
         out / ARGUMENTS_FILE,
         {

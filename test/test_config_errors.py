@@ -246,7 +246,12 @@ def test_bad_command_line_values_of_the_tools(
     assert not run.exists()
 
 
-@pytest.mark.parametrize("name", [*NODES, *TOOLS])
+#: A node's process test starts ROS three times (the -p faults need a started node): some
+#: 30-50 s on this 2-core machine under load; a tool's fails before ROS in one process.
+_PROCESS_CASES = [pytest.param(n, marks=pytest.mark.slow) for n in NODES] + list(TOOLS)
+
+
+@pytest.mark.parametrize("name", _PROCESS_CASES)
 def test_every_executable_as_a_process(name: str, tmp_path: Path, short_config: Any) -> None:
     """The real console script, as a user starts it: a misspelt parameter in its section
     of the file; a node also ``-p`` misspelt and out of range, which only the started

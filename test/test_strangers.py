@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 from hilc_core.config import ParameterFile
 from hilc_core.ilc import Feedforward
 from hilc_ros.protocol import (
@@ -175,6 +176,7 @@ class Stranger:
         self.ros.close()
 
 
+@pytest.mark.slow  # some 70 s under load: four node processes, two trials, the stranger
 def test_a_stranger_changes_nothing_in_a_lockstep_run(
     shared_run: Any, support: Any, tmp_path: Path
 ) -> None:

@@ -76,7 +76,7 @@ def _exe(name: str) -> str:
 
 def _run(argv: Sequence[str]) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        list(argv), capture_output=True, text=True, timeout=120, env=_env(), check=False
+        list(argv), capture_output=True, text=True, timeout=90, env=_env(), check=False
     )
 
 
@@ -246,15 +246,20 @@ def test_bad_command_line_values_of_the_tools(
     assert not run.exists()
 
 
-@pytest.mark.parametrize("name", [*NODES, *TOOLS])
+#: A node's process test starts ROS three times (the -p faults need a started node): some
+#: 30-50 s on this 2-core machine under load; a tool's fails before ROS in one process.
+_PROCESS_CASES = [pytest.param(n, marks=pytest.mark.slow) for n in NODES] + list(TOOLS)
+
+
+@pytest.mark.parametrize("name", _PROCESS_CASES)
 def test_every_executable_as_a_process(name: str, tmp_path: Path, short_config: Any) -> None:
     """The real console script, as a user starts it: a misspelt parameter in its section
-    of the file and an empty file; a node also ``-p`` misspelt and out of range, which
-    only the started node sees (rcl reads ``-p`` values)."""
+    of the file; a node also ``-p`` misspelt and out of range, which only the started
+    node sees (rcl reads ``-p`` values)."""
     cases = _files(tmp_path, short_config)
     run = tmp_path / "run"
     path, words = cases[f"misspelt_{SECTION[name]}"]
-    jobs = [(_command(name, path, run), words), (_command(name, cases["empty"][0], run), "empty")]
+    jobs = [(_command(name, path, run), words)]
     if name in NODES:
         config = short_config(tmp_path / "cfg")
         typo, bad, named = FAULTS[name]

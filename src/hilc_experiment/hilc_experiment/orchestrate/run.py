@@ -345,7 +345,6 @@ def run_trials(
     if iterations < 0:
         raise ConfigError(f"iterations: expected an integer >= 0, got {iterations}")
     key = parse_setting(setting).key
-    # Every section is validated before anything is created: a bad file leaves nothing.
     run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
     metrics_jsonl = run_dir / "learner" / DEFAULT_METRICS_FILE
     summary_path = run_dir / "metrics.json"
@@ -589,7 +588,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
         except RunError as exc:
             where = args.resume or args.run_dir
-            raise RunError(f"{exc}\n(continue with: run_trials --resume {where})") from None
+            raise RunError(f"{exc}; continue with: run_trials --resume {where}") from None
         print(
             f"{summary.setting}: {len(summary.trials)} trials in {summary.wall_time_s:.1f} s; "
             f"results in {summary.run_dir}"

@@ -25,6 +25,7 @@ from hilc_core.ilc import (
 )
 from hilc_core.metrics import TrialMetrics, trial_metrics
 from hilc_core.params import CommonParams
+from hilc_core.types import FloatArray
 
 from ..bag import RecordedTrial, read_trial
 from .config import LearnerParams
@@ -68,7 +69,11 @@ class LearnStep:
 
 
 def learn_step(
-    recorded: RecordedTrial, state: LearnerState, learner: Learner, bag: str = ""
+    recorded: RecordedTrial,
+    state: LearnerState,
+    learner: Learner,
+    bag: str = "",
+    torque_limit: FloatArray | None = None,
 ) -> LearnStep:
     """Learn from one recorded trial: the one code path of the node and of the replay.
 
@@ -82,6 +87,9 @@ def learn_step(
         The precomputed learner.
     bag
         Where the trial came from (recorded in the metrics).
+    torque_limit
+        The controller's limit per joint [N m]: the samples whose applied torque sits at
+        it are counted as ``torque_limited`` in the metrics (when there are any).
 
     Returns
     -------
@@ -121,9 +129,13 @@ def learn_step(
     ff, new_state, diag = update(recorded.data, state, learner)
     # Ground truth may lack samples (nothing learns from it): trial_metrics then gives no
     # true figures.
-    measured = trial_metrics(
-        diag, learner, recorded.true_load, counts=recorded.quality.counts(), source=bag
-    )
+    counts = recorded.quality.counts()
+    if torque_limit is not None:
+        applied = np.abs(np.asarray(recorded.data.torque, dtype=float))
+        limited = int(np.sum(applied >= np.asarray(torque_limit, dtype=float)[:, None]))
+        if limited:
+            counts["torque_limited"] = limited
+    measured = trial_metrics(diag, learner, recorded.true_load, counts=counts, source=bag)
     return LearnStep(ff, new_state, diag, measured)
 
 
@@ -253,7 +265,8 @@ class LearnerSession:
         recorded = self.read(key)
         if recorded.quality.summary():
             self.log(f"trial {recorded.trial_id} ({key}): {recorded.quality.summary()}")
-        step = learn_step(recorded, self.state, self.learner, key)
+        limit = np.asarray(self.common.feedback.torque_limit, dtype=float)
+        step = learn_step(recorded, self.state, self.learner, key, torque_limit=limit)
         processed = [*self.processed, key]
         save_state(
             self.state_dir,

@@ -284,7 +284,7 @@ class LTIController:
                 "feedback.num, feedback.den: expected the coefficients of C (form lti), "
                 f"got num {list(params.num)} and den {list(params.den)}"
             )
-        sys = ct.tf(list(params.num), list(params.den), None if params.continuous else dt)
+        sys = ct.tf(list(params.num), list(params.den), 0 if params.continuous else dt)
         return cls(sys, dt, params.torque_limit, params.method, n_joints)
 
     @property

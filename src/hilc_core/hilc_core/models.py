@@ -291,7 +291,7 @@ def nominal_models(common: CommonParams, model: ModelParams | None = None) -> li
     """
     lti = common.model_lti
     if model is None and lti.given:
-        dt_tf = None if lti.continuous else common.dt
+        dt_tf = 0 if lti.continuous else common.dt
         pmu = ct.tf(list(lti.pmu_num), list(lti.pmu_den), dt_tf)
         plu = ct.tf(list(lti.plu_num), list(lti.plu_den), dt_tf)
         one = JointModels.from_lti(pmu, plu, common.dt)

@@ -161,6 +161,11 @@ class ControllerNode(HilcNode):
         self._last_k: int | None = None
         self._error = np.zeros(self.n_joints)
         self._zero = np.zeros(self.n_joints)
+        # the sample's buffers: the hot path allocates no array
+        self._total = np.zeros(self.n_joints)
+        self._command_out = np.zeros(self.n_joints)
+        self._neg_limit = -self._limit
+        self._clipped = np.zeros(self.n_joints, dtype=bool)
 
         # Each counter is written by one thread only (lockstep: the executor; realtime: the
         # callbacks write the input counters, the loop the output ones).
@@ -374,9 +379,9 @@ class ControllerNode(HilcNode):
             return self._zero
         self._active_used = True
         np.subtract(self._reference[k], position, out=self._error)
-        total = self.controller.step(self._error) + self._feedforward[k]
-        u = self.controller.limit_torque(total)
-        if (np.abs(total) > self._limit).any():
+        total = np.add(self.controller.step(self._error), self._feedforward[k], out=self._total)
+        u = np.clip(total, self._neg_limit, self._limit, out=self._command_out)
+        if np.not_equal(u, total, out=self._clipped).any():
             self.counters.torque_limited += 1
         return u
 

@@ -4,7 +4,15 @@
 of the latest valid ``learner/next_trial`` (latched, validated as the controller does)
 and writes that message once, at t = 0. Then it records the per-sample topics, the
 commands and ``joint_sim/trial_done`` as the CDR bytes that arrive (subscriptions with
-``raw=True``: exact, and no decoding cost; stamps and labels are read from the bytes).
+``raw=True``: no conversion into Python messages, which is where rclpy's "Unable to
+convert" failures happen, and no decoding cost; stamps and labels are read from the
+bytes by :mod:`hilc_ros.protocol.cdr`, and the bag stores exact CDR).
+
+A bag that cannot be written (a full disk) is left as it is, marked incomplete, and not
+announced; the error line (``cannot record trial <id>: ...``) names the cause, and the
+node goes on. A failing callback does not end the node, and costs only its message: every
+callback is :func:`hilc_ros.framework.executor.guarded` (under the EventsExecutor a
+callback that raises would leave the messages queued behind it untaken).
 
 The bag closes when ``trial_done`` has arrived and every sample of the plant's
 per-sample topics is in (the encoders and, when recorded, the ground truth) and the
@@ -20,6 +28,12 @@ absolute path is then published on
 ``recorder/trial_recorded`` (latched, so a late learner still sees the last one).
 ``recorder/stop`` closes a bag early without announcing it. Bag layout, timestamps and
 custom data: :mod:`hilc_ros.bag`.
+
+Strangers (docs/SECURITY.md): with a ``run_token`` it holds only its run's arrays, records
+only commands signed with the token (others are counted as ``stranger_commands``), and
+refuses ``recorder/stop``: in a run nothing may close a bag but the trial's end. A repeated
+``recorder/start`` while the bag of the latest arrays' trial is open answers success with
+that bag (a stranger's call that came first cannot make the orchestrator's fail).
 """
 
 from __future__ import annotations
@@ -37,13 +51,16 @@ from std_msgs.msg import Float64MultiArray, String, UInt32
 from std_srvs.srv import Trigger
 
 from .. import bag
-from ..framework import ERROR, OK, WARN, HilcNode, NodeSpec, Status
+from ..framework import ERROR, OK, WARN, HilcNode, NodeSpec, Status, guarded
 from ..framework import main as run_node
 from ..protocol import MessageError, cdr, labels, names, unpack_feedforward
 from ..protocol.qos import bag_profile, offered_profile, topic_profile
 from ..protocol.stamps import dt_ns
 from .config import RecorderParams
 
+#: The start of the error line logged when a bag cannot be written (the orchestrator
+#: watches for it: hilc_experiment.orchestrate.driver.RECORDER_FAILED).
+RECORD_FAILED = "cannot record trial"
 #: How often the completion deadline is checked [s].
 TIMEOUT_CHECK_PERIOD = 0.05
 
@@ -141,6 +158,7 @@ class RecorderNode(HilcNode):
         self.dropped = 0
         self.stale_commands = 0
         self.rejected_next_trial = 0
+        self.stranger_commands = 0
         self.bags_complete = 0
         self.bags_incomplete = 0
         self._last_incomplete: str | None = None
@@ -159,7 +177,7 @@ class RecorderNode(HilcNode):
         self.create_subscription(
             Float64MultiArray,
             names.NEXT_TRIAL,
-            self._on_next_trial,
+            guarded(self, self._on_next_trial),
             topic_profile(names.NEXT_TRIAL),
             raw=True,
         )
@@ -169,19 +187,23 @@ class RecorderNode(HilcNode):
                 self._sample_subs[topic] = self.create_subscription(
                     JointState,
                     topic,
-                    self._joint_state_callback(topic),
+                    guarded(self, self._joint_state_callback(topic)),
                     topic_profile(topic, n),
                     raw=True,
                 )
         self._sample_subs[names.TORQUE_COMMAND] = self.create_subscription(
             Float64MultiArray,
             names.TORQUE_COMMAND,
-            self._on_torque,
+            guarded(self, self._on_torque),
             topic_profile(names.TORQUE_COMMAND, n),
             raw=True,
         )
         self.create_subscription(
-            UInt32, names.TRIAL_DONE, self._on_trial_done, topic_profile(names.TRIAL_DONE), raw=True
+            UInt32,
+            names.TRIAL_DONE,
+            guarded(self, self._on_trial_done),
+            topic_profile(names.TRIAL_DONE),
+            raw=True,
         )
         self._recorded_pub = self.create_publisher(
             String, names.TRIAL_RECORDED, topic_profile(names.TRIAL_RECORDED)
@@ -189,7 +211,7 @@ class RecorderNode(HilcNode):
         self.create_service(Trigger, names.RECORD_START, self._on_start)
         self.create_service(Trigger, names.RECORD_STOP, self._on_stop)
         # One steady timer checks the completion deadline (no timer created per trial).
-        self.create_timer(TIMEOUT_CHECK_PERIOD, self._on_timer)
+        self.create_timer(TIMEOUT_CHECK_PERIOD, guarded(self, self._on_timer))
         self.log.info(
             f"recorder configured: bags in {self.output_dir}, topics {', '.join(self.topics)}, "
             f"{self.n_samples} samples per trial, completion timeout "
@@ -203,6 +225,15 @@ class RecorderNode(HilcNode):
         return response
 
     def _on_stop(self, _request: Any, response: Any) -> Any:
+        if not self.token.open:
+            response.success, response.message = (
+                False,
+                (
+                    "refused: this recorder belongs to an orchestrated run, whose bags close "
+                    "at their trial's end only"
+                ),
+            )
+            return response
         if self._bag is None:
             response.success, response.message = False, "no bag is open"
             return response
@@ -219,6 +250,11 @@ class RecorderNode(HilcNode):
                 f"refused: no valid {names.NEXT_TRIAL} has arrived, so which trial to "
                 "record is unknown"
             )
+        b = self._bag
+        if b is not None and not self.token.open and b.trial_id == self._next[0].trial_id:
+            # The call was repeated, or a stranger's came first: the bag of the trial of
+            # the latest arrays is the one the caller wants.
+            return True, f"recording trial {b.trial_id} to {b.writer.path}"
         if self._bag is not None:
             return False, (
                 f"refused: the bag of trial {self._bag.trial_id} ({self._bag.writer.path}) "
@@ -248,9 +284,12 @@ class RecorderNode(HilcNode):
                 qos=qos,
             )
         except bag.BagError as exc:
+            self.log.error(f"{RECORD_FAILED} {ff.trial_id}: {exc}")
             return False, f"refused: {exc}"
-        writer.write(names.NEXT_TRIAL, 0, raw)
-        self._bag = _OpenBag(writer, ff.trial_id, self.n_samples, self.sample_topics)
+        b = _OpenBag(writer, ff.trial_id, self.n_samples, self.sample_topics)
+        self._bag = b
+        if not self._write(b, names.NEXT_TRIAL, 0, raw):
+            return False, f"refused: cannot write {path}"
         self.log.info(f"recording trial {ff.trial_id} to {path}")
         return True, f"recording trial {ff.trial_id} to {path}"
 
@@ -266,7 +305,10 @@ class RecorderNode(HilcNode):
         """Keep the latest valid trial arrays (and their exact bytes, for the bag)."""
         try:
             ff = unpack_feedforward(
-                cdr.deserialize(raw, Float64MultiArray), self.common.n_joints, self.n_samples
+                cdr.deserialize(raw, Float64MultiArray),
+                self.common.n_joints,
+                self.n_samples,
+                self.token,
             )
         except MessageError as exc:
             self.rejected_next_trial += 1
@@ -282,7 +324,8 @@ class RecorderNode(HilcNode):
                 self.dropped += 1
                 return
             stamp = cdr.joint_state_stamp_ns(raw)
-            b.writer.write(topic, stamp, raw)
+            if not self._write(b, topic, stamp, raw):
+                return
             if topic == names.MOTOR_ENCODER:
                 b.last_motor_ns = stamp
             if topic in b.seen:
@@ -302,6 +345,9 @@ class RecorderNode(HilcNode):
             label, _values = cdr.parse_float64_multiarray(raw)
         except ValueError:
             label = ""
+        if not self.token.accepts(label):
+            self.stranger_commands += 1  # never in the bag: the learner must not see it
+            return
         trial = labels.parse(label).get(labels.TRIAL)
         if trial is not None and trial != str(b.trial_id):
             self.stale_commands += 1  # another trial's, repaired late by the DDS
@@ -309,9 +355,10 @@ class RecorderNode(HilcNode):
         k = labels.value(label, labels.SAMPLE)
         # A command that answers no sample (the watchdog's) gets the time of the latest
         # motor sample, when it was commanded.
-        b.writer.write(
-            names.TORQUE_COMMAND, b.last_motor_ns if k is None else k * self.period_ns, raw
-        )
+        if not self._write(
+            b, names.TORQUE_COMMAND, b.last_motor_ns if k is None else k * self.period_ns, raw
+        ):
+            return
         if k is not None:
             b.mark(names.TORQUE_COMMAND, k)
             self._check(b)
@@ -326,7 +373,8 @@ class RecorderNode(HilcNode):
         except MessageError as exc:
             self.log.error(f"{names.TRIAL_DONE}: {exc}; ignored")
             return
-        b.writer.write(names.TRIAL_DONE, bag.trial_done_stamp_ns(n, self.period_ns), raw)
+        if not self._write(b, names.TRIAL_DONE, bag.trial_done_stamp_ns(n, self.period_ns), raw):
+            return
         if b.done is not None:
             self.log.warning(f"trial {b.trial_id}: a second trial_done ({n}); recorded")
             return
@@ -341,6 +389,26 @@ class RecorderNode(HilcNode):
             self._close("timeout")
         else:
             b.deadline = time.monotonic() + self.params.completion_timeout
+
+    def _write(self, b: _OpenBag, topic: str, stamp: int, raw: bytes) -> bool:
+        """Write one message to the open bag; False (the bag given up) if it cannot be."""
+        try:
+            b.writer.write(topic, stamp, raw)
+        except bag.BagError as exc:
+            self._give_up(b, exc)
+            return False
+        return True
+
+    def _give_up(self, b: _OpenBag, exc: bag.BagError) -> None:
+        """A bag that cannot be written (a full disk): it stays as it is, marked open
+        (incomplete: the reader refuses it, a resumed run sets it aside), and is not
+        announced; the node goes on and records the next trial if it can."""
+        if self._bag is b:
+            self._bag = None
+        self.bags_incomplete += 1
+        self._last_incomplete = f"trial {b.trial_id}: {exc}"
+        self.log.error(f"{RECORD_FAILED} {b.trial_id}: {exc}")
+        self.diagnostics.publish()
 
     def _check(self, b: _OpenBag) -> bool:
         """Close the bag if it is complete; True if it was."""
@@ -362,8 +430,12 @@ class RecorderNode(HilcNode):
         assert b is not None
         self._bag = None
         missing = b.missing()
-        b.writer.close({bag.KEY_CLOSED_BY: reason, bag.KEY_MISSING: json.dumps(missing)})
         path = b.writer.path
+        try:
+            b.writer.close({bag.KEY_CLOSED_BY: reason, bag.KEY_MISSING: json.dumps(missing)})
+        except bag.BagError as exc:
+            self._give_up(b, exc)
+            return path
         counts = ", ".join(f"{t} {n}" for t, n in b.writer.counts.items())
         lost = {t: m for t, m in missing.items() if t != names.TORQUE_COMMAND}
         if missing and not lost:
@@ -409,6 +481,7 @@ class RecorderNode(HilcNode):
             "bags_incomplete": self.bags_incomplete,
             "dropped_outside_a_bag": self.dropped,
             "stale_commands": self.stale_commands,
+            "stranger_commands": self.stranger_commands,
             "rejected_next_trial": self.rejected_next_trial,
             "output_dir": str(self.output_dir),
         }

@@ -248,18 +248,16 @@ class LTIController:
         self.dt = float(dt)
         realized = [_discrete(s, dt, method, f"controller[{j}]") for j, s in enumerate(given)]
         order = max(int(r.nstates) for r in realized)
-        # Column-vector stacks, so that every product of a step is a batched matmul into a
-        # buffer allocated here (broadcasting products would allocate per call).
-        self._a = np.zeros((n, order, order))
-        self._b = np.zeros((n, order, 1))
-        self._c = np.zeros((n, 1, order))
-        self._d = np.zeros(n)
+        # One matrix per joint, [x_{k+1}; u_k] = [[A, B], [C, D]] [x_k; e_k], padded with zero
+        # states: a step is one batched matmul into a buffer allocated here (the 1 kHz
+        # path allocates no array).
+        self._m = np.zeros((n, order + 1, order + 1))
         for j, r in enumerate(realized):
             k = int(r.nstates)
-            self._a[j, :k, :k] = r.A
-            self._b[j, :k, 0] = np.ravel(r.B)
-            self._c[j, 0, :k] = np.ravel(r.C)
-            self._d[j] = float(np.ravel(r.D)[0])
+            self._m[j, :k, :k] = r.A
+            self._m[j, :k, order] = np.ravel(r.B)
+            self._m[j, order, :k] = np.ravel(r.C)
+            self._m[j, order, order] = float(np.ravel(r.D)[0])
         self._tf = [ct.tf(r) for r in realized]
         limits = np.broadcast_to(
             np.asarray(np.inf if limit is None else limit, dtype=float), (n,)
@@ -267,14 +265,13 @@ class LTIController:
         if np.any(np.isnan(limits)) or np.any(limits < 0.0):
             raise ConfigError(f"controller limit: expected values >= 0 [N m], got {limits}")
         self.limit: FloatArray = limits
-        self._x = np.zeros((n, order, 1))
-        self._next = np.zeros((n, order, 1))
-        self._be = np.zeros((n, order, 1))
-        self._e3 = np.zeros((n, 1, 1))
-        self._e = self._e3.reshape(n)  # views made once
-        self._u3 = np.zeros((n, 1, 1))
-        self._u = self._u3.reshape(n)
-        self._du = np.zeros(n)
+        self._z = np.zeros((n, order + 1, 1))  # [x_k; e_k]
+        self._w = np.zeros((n, order + 1, 1))  # [x_{k+1}; u_k]
+        # views made once
+        self._z_e = self._z[:, order, 0]
+        self._z_x = self._z[:, :order, :]
+        self._w_x = self._w[:, :order, :]
+        self._u = self._w[:, order, 0]
 
     @classmethod
     def from_params(cls, params: FeedbackParams, dt: float, n_joints: int) -> LTIController:
@@ -290,30 +287,25 @@ class LTIController:
     @property
     def n_joints(self) -> int:
         """Number of joints."""
-        return int(self._d.shape[0])
+        return int(self._m.shape[0])
 
     @property
     def order(self) -> int:
         """States per joint (the largest joint's)."""
-        return int(self._x.shape[1])
+        return int(self._m.shape[1]) - 1
 
     def reset(self) -> None:
         """Zero state: the joint at rest with no error (start of a trial)."""
-        self._x.fill(0.0)
+        self._z.fill(0.0)
 
     def step(self, error: NDArray[np.float64]) -> FloatArray:
         """One sample: motor position error [rad] -> feedback torque [N m] (unlimited).
 
         The returned array is reused by the next call: copy it to keep it.
         """
-        np.copyto(self._e, error)
-        np.matmul(self._c, self._x, out=self._u3)
-        np.multiply(self._d, self._e, out=self._du)
-        np.add(self._u, self._du, out=self._u)
-        np.matmul(self._a, self._x, out=self._next)
-        np.matmul(self._b, self._e3, out=self._be)
-        np.add(self._next, self._be, out=self._next)
-        self._x, self._next = self._next, self._x
+        np.copyto(self._z_e, error)
+        np.matmul(self._m, self._z, out=self._w)
+        np.copyto(self._z_x, self._w_x)
         return self._u
 
     def limit_torque(self, torque: NDArray[np.float64]) -> FloatArray:

@@ -156,7 +156,11 @@ class TrajectoryParams:
         "optional header with joint names and a t column [s])",
         choices=("planner", "csv"),
     )
-    csv_path: str = param("", "source csv: the trajectory file (relative: to the working dir)")
+    csv_path: str = param(
+        "",
+        "source csv: the trajectory file (relative: to the working dir); its samples, not "
+        "duration, set the trial's length",
+    )
     pre_actuation: str = param(
         "refuse",
         "a trajectory not at rest at its start: refuse (an error with the reason) or "

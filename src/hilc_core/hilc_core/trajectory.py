@@ -792,6 +792,10 @@ def prepare_reference(
     needs (until it has decayed to 1e-12): the trial becomes longer by
     :attr:`Reference.lead_in` samples.
 
+    End at rest. A trajectory still moving at its last sample gets a
+    :class:`TrajectoryWarning` (its last step above the same tolerance): past the end the
+    learner holds the last value and the controller applies no feedforward.
+
     Amplification. Above Q's cutoff the learning cannot correct the error (Q removes it
     from every update), and F1 amplifies the trajectory there as P̂lu^-1 grows. A
     :class:`TrajectoryWarning` is issued when the part of ``F1 q_ld`` above Q's band,
@@ -842,6 +846,20 @@ def prepare_reference(
             )
         lead_in = m
         q_ld = np.concatenate([np.repeat(q_ld[:, :1], m, axis=1), q_ld], axis=1)
+    # End at rest: past its end the learner holds the last value and the controller
+    # commands no feedforward; a joint still moving there is stopped by feedback alone.
+    end_step = np.abs(q_ld[:, -1] - q_ld[:, -2])
+    moving = np.flatnonzero(end_step > PRE_ACTUATION_TOLERANCE * np.maximum(ranges, 1e-300))
+    if len(moving):
+        j = int(moving[0])
+        warnings.warn(
+            f"trajectory: joint {j} does not end at rest (its last step is {end_step[j]:.3g} "
+            f"rad): after the trial the learner holds the last value and the controller "
+            f"applies no feedforward, so the joint is stopped by the feedback alone; end the "
+            f"trajectory at rest",
+            TrajectoryWarning,
+            stacklevel=3,
+        )
     high = np.zeros(n_joints)
     if q is not None:
         for j, f in enumerate(f1):

@@ -346,8 +346,12 @@ def test_reference_not_at_rest_is_refused_or_pre_actuated() -> None:
     ilc = ILCParams(setting="refilc_l", q_cutoff_hz=5.0, start_ramp=0.5)
     with pytest.raises(ConfigError, match=r"starts at rest.*1\.7\d rad of motor motion"):
         make_learner(COMMON_DM, ilc, reference=r)
-    with pytest.warns(TrajectoryWarning, match="above Q's cutoff"):
+    with pytest.warns(TrajectoryWarning) as caught:
         learner = make_learner(COMMON_DM, ilc, reference=r, pre_actuation="lead_in")
+    # funnysin's cusp is far above Q's band, and it stops mid-swing at 3 s
+    messages = " ".join(str(w.message) for w in caught)
+    assert "above Q's cutoff" in messages
+    assert "does not end at rest" in messages
     m = learner.lead_in
     assert m > 0
     assert learner.n_samples == len(r) + m
@@ -360,6 +364,17 @@ def test_reference_not_at_rest_is_refused_or_pre_actuated() -> None:
     f1 = RationalFilter.of_model(m1.pmu) * inverse_of(m1.plu)
     longer = f1.apply(np.concatenate([np.zeros(200), r]))
     np.testing.assert_allclose(learner.q_md[0, :m], longer[200 - m : 200], atol=1e-11 * span)
+
+
+def test_reference_not_ending_at_rest_is_warned_about() -> None:
+    t = np.arange(0.0, 4.0, DT_DM)
+    ilc = ILCParams(setting="refilc_l", q_cutoff_hz=5.0, start_ramp=0.5)
+    with pytest.warns(TrajectoryWarning) as caught:
+        make_learner(COMMON_DM, ilc, reference=_smooth_move(t, 1.0, 4.0))
+    # cut mid-move at 4 s: the hold after the end is a kink, content above Q's band too
+    messages = [str(w.message) for w in caught]
+    assert any("does not end at rest (its last step is 0.0" in m for m in messages)
+    assert any("above Q's cutoff" in m for m in messages)
 
 
 def test_smooth_references_raise_no_warning() -> None:

@@ -283,6 +283,12 @@ def make_learner(
         models = nominal_models(common, model)
     if len(models) != common.n_joints:
         raise ConfigError(f"models: expected {common.n_joints} (one per joint), got {len(models)}")
+    for j, m in enumerate(models):
+        if not (np.isclose(m.pmu.dt, dt, rtol=1e-9) and np.isclose(m.plu.dt, dt, rtol=1e-9)):
+            raise ConfigError(
+                f"models[{j}]: expected models sampled at dt = {dt:g} s, got "
+                f"{m.pmu.dt:g} s (P̂mu) and {m.plu.dt:g} s (P̂lu)"
+            )
     if q is None:
         q = design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
     freqs = np.linspace(0.5, 0.5 / dt, 2000)

@@ -104,6 +104,9 @@ def test_learner_with_user_models_equals_the_physical_learner() -> None:
     a = make_learner(COMMON_DM, ilc, reference=r)
     b = make_learner(COMMON_DM, ilc, models=models, reference=r)
     np.testing.assert_allclose(a.q_md, b.q_md, rtol=0.0, atol=1e-9)
+    other = [JointModels.from_lti(sys[0, 0], sys[1, 0], 0.01)]
+    with pytest.raises(ConfigError, match=r"models\[0\]: expected models sampled at dt = 0\.02"):
+        make_learner(COMMON_DM, ilc, models=other, reference=r)
 
 
 def test_model_lti_from_yaml(tmp_path: Path) -> None:

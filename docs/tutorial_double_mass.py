@@ -52,8 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     reference = x1**4 * (35 - 84 * x1 + 70 * x1**2 - 20 * x1**3)  # 1 rad, rest to rest
     reference -= x2**4 * (35 - 84 * x2 + 70 * x2**2 - 20 * x2**3)  # and back
     common = hc.CommonParams(dt=dt, model=nominal)
-    sysc = hc.state_space(nominal)  # or any identified transfer functions
-    models = [hc.JointModels.from_lti(sysc[0, 0], sysc[1, 0], dt)]  # P̂mu, P̂lu as LTI objects
+    den = [1.0, 4.0, 203.0, 200.0, 0.0]  # the same model as transfer functions (eqs. 34-35)
+    pmu, plu = ct.tf([1.0, 2.0, 100.0], den), ct.tf([1.0, 100.0], den)  # or identified ones
+    models = [hc.JointModels.from_lti(pmu, plu, dt)]  # P̂mu, P̂lu as LTI objects, ZOH at dt
     results = {}
     for key in ("refilc_l", "refilc_l+trqilc_m", "refilc_l+trqilc_l"):
         ilc = hc.ILCParams(setting=key, q_cutoff_hz=5.0, start_ramp=0.5)
@@ -64,8 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     tf_result = hc.run_setting(hc.LinearPlant(true, dt), tf_learner, controller, iterations)
     q = hc.design_q(5.0, 4, dt).frequency_response(f := np.linspace(0.01, 24.9, 2000))
     loops = [hc.lti_loop(hc.joint_models(p, dt), controller) for p in (true, nominal)]
-    true_loop, nominal_loop = loops
-    beta = hc.beta_curves(true_loop.response(f), nominal_loop.response(f), q, q, "L")  # eqs. 20, 27
+    beta = hc.beta_curves(loops[0].response(f), loops[1].response(f), q, q, "L")  # eqs. 20, 27
     # --- user code ends
 
     summary: dict[str, Any] = {
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         },
         "beta_r_sup": float(np.max(beta.beta_r)),
         "beta_u_sup": float(np.max(beta.beta_u)),
-        "closed_loop_stable": bool(true_loop.stable and nominal_loop.stable),
+        "closed_loop_stable": bool(loops[0].stable and loops[1].stable),
         "n_samples": learner.n_samples,
         "dt": dt,
     }

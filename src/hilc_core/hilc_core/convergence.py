@@ -49,6 +49,7 @@ Fig. 6.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -573,18 +574,169 @@ def uncertainty_analysis(
     return results
 
 
+@dataclass(frozen=True)
+class RobustQ:
+    """A robust Q design: the highest cutoffs for which Theorem 1 holds over a set.
+
+    For ``Q = |Q1|^2`` with Q1 a Butterworth low-pass of fixed order, ``|Q(f)|`` grows with
+    the cutoff at every frequency, so ``sup_w |Q (.)|`` over a set of true plants is
+    monotonic in the cutoff and bisection finds the highest one below 1.
+
+    Attributes
+    ----------
+    magnitude
+        The declared uncertainty: every corner of the box ``1 +- magnitude`` on the dynamic
+        parameters and seeded random points inside it are the true plants.
+    n_plants
+        True plants evaluated.
+    q_r_cutoff_hz, q_u_cutoff_hz
+        The highest cutoff (at most the configured one) for which eq. 20, respectively
+        eq. 27, stays below 1 for every plant [Hz]; None if not even ``f_min_hz`` does
+        (or the stage does not run).
+    beta_r_sup, beta_u_sup
+        ``sup`` over the plants and frequencies of eqs. 20 and 27 with the *configured*
+        cutoff [-], or None for a stage the setting does not run.
+    all_stable
+        Whether every true plant's feedback loop is stable (else nothing holds).
+    """
+
+    magnitude: float
+    n_plants: int
+    q_r_cutoff_hz: float | None
+    q_u_cutoff_hz: float | None
+    beta_r_sup: float | None
+    beta_u_sup: float | None
+    all_stable: bool
+
+    @property
+    def holds_u(self) -> bool:
+        """Whether eq. 27 < 1 holds over the set with the configured Q_u."""
+        return self.all_stable and self.beta_u_sup is not None and self.beta_u_sup < 1.0
+
+    @property
+    def holds_r(self) -> bool:
+        """Whether eq. 20 < 1 holds over the set with the configured Q_r."""
+        return self.all_stable and self.beta_r_sup is not None and self.beta_r_sup < 1.0
+
+
+def _highest_cutoff(
+    weight: FloatArray,
+    freq_hz: FloatArray,
+    order: int,
+    dt: float,
+    f_max: float,
+    f_min: float,
+    tol_hz: float,
+) -> float | None:
+    """Largest cutoff in ``[f_min, f_max]`` with ``max_f |Q_c(f)| weight(f) < 1``."""
+
+    def holds(cutoff: float) -> bool:
+        q = design_q(cutoff, order, dt).frequency_response(freq_hz)
+        return bool(np.max(q * weight) < 1.0)
+
+    if holds(f_max):
+        return f_max
+    if not holds(f_min):
+        return None
+    lo, hi = f_min, f_max
+    while hi - lo > tol_hz:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if holds(mid) else (lo, mid)
+    return lo
+
+
+@functools.lru_cache(maxsize=64)
+def robust_q(
+    common: CommonParams,
+    ilc: ILCParams,
+    magnitude: float,
+    nominal_model: ModelParams | None = None,
+    n_random: int = 0,
+    seed: int = 0,
+    f_min_hz: float = 1.0,
+    tol_hz: float = 0.05,
+    joint: int = 0,
+) -> RobustQ:
+    """The robust Q design over a declared uncertainty set (Theorem 1, eqs. 20 and 27).
+
+    Parameters
+    ----------
+    common
+        Sample time, feedback and (unless ``nominal_model`` is given) the nominal model.
+    ilc
+        The setting (which stages and variants run), the configured cutoff (the upper
+        bound of the search) and Q1's order.
+    magnitude
+        Relative size of the declared uncertainty box.
+    nominal_model
+        The learner's nominal model (default ``common.model``).
+    n_random, seed
+        Random true plants besides the corners (:func:`uncertainty_directions`).
+    f_min_hz
+        Lowest cutoff considered [Hz].
+    tol_hz
+        Bisection tolerance [Hz].
+    joint
+        Joint index.
+
+    Returns
+    -------
+    RobustQ
+        The cutoffs and the sups at the configured cutoff.
+
+    Notes
+    -----
+    Cached (the arguments are frozen): a learner is built per run, the set costs ~64 ZOH
+    discretizations.
+    """
+    setting = parse_setting(ilc.setting)
+    nominal_model = common.model if nominal_model is None else nominal_model
+    dt = common.dt
+    freq = default_frequencies(dt)
+    ones = np.ones_like(freq)
+    nominal = make_loop(nominal_model, common.feedback, dt, joint).response(freq)
+    weights = uncertainty_directions(n_random, seed)
+    w_r = np.zeros_like(freq)
+    w_u = np.zeros_like(freq)
+    stable = True
+    for w in weights:
+        direction = dict(zip(DYNAMIC_PARAMETERS, (float(x) for x in w), strict=True))
+        true = make_loop(perturbed(nominal_model, magnitude, direction), common.feedback, dt, joint)
+        response = true.response(freq)
+        stable = stable and true.stable
+        if setting.reference is not None:
+            w_r = np.maximum(
+                w_r, beta_curves(response, nominal, ones, ones, setting.reference).beta_r
+            )
+        if setting.torque is not None:
+            w_u = np.maximum(w_u, beta_curves(response, nominal, ones, ones, setting.torque).beta_u)
+    q = _q_filter(ilc, dt).frequency_response(freq)
+
+    def design(active: bool, weight: FloatArray) -> tuple[float | None, float | None]:
+        if not active or not stable:
+            return None, float(np.max(q * weight)) if active else None
+        cutoff = _highest_cutoff(weight, freq, ilc.q_order, dt, ilc.q_cutoff_hz, f_min_hz, tol_hz)
+        return cutoff, float(np.max(q * weight))
+
+    q_r, beta_r = design(setting.reference is not None, w_r)
+    q_u, beta_u = design(setting.torque is not None, w_u)
+    return RobustQ(magnitude, len(weights), q_r, q_u, beta_r, beta_u, stable)
+
+
 __all__ = [
     "DEFAULT_F_MIN_HZ",
     "DEFAULT_N_FREQUENCIES",
     "BetaCurves",
     "Loop",
     "LoopResponse",
+    "RobustQ",
     "SettingBeta",
     "UncertaintyResult",
     "beta_curves",
     "default_frequencies",
     "loop_response",
     "make_loop",
+    "robust_q",
     "setting_beta",
     "uncertainty_analysis",
     "uncertainty_directions",

@@ -17,8 +17,11 @@ the (L) variants and ``P̂mu`` for (M).
 Numerical choices (each addresses a pitfall of SCENARIO.md):
 
 * ``L_u e_p = mu - P̂u^-1 q`` is computed in that form: ``e_p`` itself runs the nominal
-  plant (which has an integrator) open loop and drifts by orders of magnitude. ``e_p`` is
-  still computed, exactly as eq. 21 defines it, for the gains and the diagnostics.
+  plant (which has an integrator) open loop and drifts by orders of magnitude.
+* The model-following error the gains (eqs. 32-33), the diagnostics and the report use is
+  the drift-free ``e_p,cl = Ŝp e_p = P̂u Ŝp L_u e_p`` of :mod:`hilc_core.following`: the
+  inner plant's deviation from ``P̂u`` as the nominal feedback loop sees it. Eq. 21's
+  open-loop ``e_p`` is kept in the diagnostics (``e_p_open_loop``) as evidence only.
 * The trial's end: every signal, measured or learned, is extended past the end by
   holding its last value (the joint rests after a trial) for ``extension`` samples, the
   acausal filters run over the extended horizon, and the result is cut back to the
@@ -42,8 +45,10 @@ from typing import Literal
 import numpy as np
 
 from .config import ConfigError, param
+from .following import FollowingFilters, following_filters
 from .inversion import RationalFilter, inverse_of
 from .models import joint_models
+from .monitor import MonitorEvent, growing
 from .params import CommonParams, ModelParams
 from .qfilter import ZeroPhaseLowPass, check_rolloff, design_q
 from .trajectory import desired_load
@@ -115,6 +120,11 @@ def parse_setting(text: str) -> Setting:
     )
 
 
+#: The configurable gain rules (``ilc.gain_rule``); the floored one is floored only where
+#: Theorem 1 holds for the torque ILC (:func:`make_learner`).
+GAIN_RULES = ("paper", "floored", "fixed")
+
+
 @dataclass(frozen=True)
 class ILCParams:
     """The learner's configuration (the ``learner`` node's ``ilc`` parameters)."""
@@ -139,6 +149,47 @@ class ILCParams:
         "hybrid gains from the norm over all joints (trial, as eq. 32) or per joint (joint)",
         choices=("trial", "joint"),
     )
+    gain_rule: str = param(
+        "floored",
+        "hybrid gain rule: paper (eqs. 32-33's example on the drift-free e_p), floored (the "
+        "same, gamma_u >= gain_floor where Theorem 1's beta_u < 1 holds over the declared "
+        "uncertainty), fixed (gamma_u = gain_floor throughout)",
+        choices=GAIN_RULES,
+    )
+    gain_floor: float = param(
+        0.5,
+        "floor of gamma_u of the floored rule, and gamma_u of the fixed rule [-]",
+        lo=0.0,
+        hi=1.0,
+    )
+    uncertainty: float = param(
+        0.15,
+        "declared relative uncertainty of the nominal model's dynamic parameters (a box "
+        "1 +- u on jm jl kj dj dm dl): Theorem 1 is checked over it [-]",
+        lo=0.0,
+        hi=0.9,
+    )
+    q_design: str = param(
+        "fixed",
+        "Q_r, Q_u cutoffs: fixed (q_cutoff_hz) or robust (the highest cutoff up to "
+        "q_cutoff_hz for which Theorem 1 holds over the declared uncertainty)",
+        choices=("fixed", "robust"),
+    )
+    monitor: str = param(
+        "freeze",
+        "divergence monitor: fallback (back to the best trial's arrays, Q_r narrowed to the "
+        "robust cutoff), freeze (keep the best trial's arrays), off",
+        choices=("fallback", "freeze", "off"),
+    )
+    monitor_window: int = param(
+        3, "trials over which the monitor looks for growth of the load error", lo=2, hi=50
+    )
+    monitor_growth: float = param(
+        1.3,
+        "the monitor acts when the load RMS has risen in every trial of the window and is "
+        "this many times the best so far [-]",
+        lo=1.0,
+    )
 
     def __post_init__(self) -> None:
         parse_setting(self.setting)
@@ -157,6 +208,64 @@ def paper_gains(ep_norm_sq: FloatArray, ep1_norm_sq: FloatArray) -> tuple[FloatA
     ratio = np.divide(ep_norm_sq, ep1_norm_sq, out=np.zeros_like(ep_norm_sq), where=ep1_norm_sq > 0)
     gamma_u = np.minimum(4.0 * ratio, 1.0)
     return gamma_u, 1.0 - 0.5 * gamma_u
+
+
+def floored_gains(floor: float, rule: GainRule = paper_gains) -> GainRule:
+    """``rule`` with ``gamma_u >= floor`` (and ``gamma_r = 1 - gamma_u / 2``, eq. 33's pairing).
+
+    Theorem 1 (eq. 9) with ``beta_u < 1`` (eq. 27) says that the torque ILC converges with
+    any gain in (0, 1]: ``||Q_u (1 - gamma L_u P_eu,u)|| <= (1 - gamma) + gamma beta_u < 1``
+    for ``|Q_u| <= 1``. Where it holds over the declared uncertainty there is no reason to
+    switch the torque ILC off as ``e_p`` falls, and every reason not to: the reference
+    ILC's condition is the relaxed eq. 31 only while the torque ILC keeps the inner plant
+    following ``P̂u``.
+    """
+
+    def gains(ep_norm_sq: FloatArray, ep1_norm_sq: FloatArray) -> tuple[FloatArray, FloatArray]:
+        gamma_u, _ = rule(ep_norm_sq, ep1_norm_sq)
+        gamma_u = np.maximum(gamma_u, floor)
+        return gamma_u, 1.0 - 0.5 * gamma_u
+
+    return gains
+
+
+def fixed_gains(gamma_u: float) -> GainRule:
+    """Constant ``gamma_u`` and ``gamma_r = 1 - gamma_u / 2`` (the comparison rule)."""
+
+    def gains(ep_norm_sq: FloatArray, ep1_norm_sq: FloatArray) -> tuple[FloatArray, FloatArray]:
+        g = np.full_like(ep_norm_sq, gamma_u, dtype=float)
+        return g, 1.0 - 0.5 * g
+
+    return gains
+
+
+@dataclass(frozen=True)
+class RobustDesign:
+    """Theorem 1 over the declared uncertainty, as :func:`make_learner` used it.
+
+    Attributes
+    ----------
+    uncertainty
+        The declared relative uncertainty (``ILCParams.uncertainty``).
+    beta_r_sup, beta_u_sup
+        ``sup`` of eqs. 20 and 27 over the set with the configured Q [-], or None for a
+        stage that does not run.
+    q_r_robust_hz, q_u_robust_hz
+        The highest cutoffs for which they stay below 1 [Hz], or None.
+    q_r_hz, q_u_hz
+        The cutoffs the learner uses from the start [Hz].
+    floor_active
+        Whether the floored gain rule's floor applies (Theorem 1 holds for the torque ILC).
+    """
+
+    uncertainty: float
+    beta_r_sup: float | None
+    beta_u_sup: float | None
+    q_r_robust_hz: float | None
+    q_u_robust_hz: float | None
+    q_r_hz: float
+    q_u_hz: float
+    floor_active: bool
 
 
 @dataclass(frozen=True)
@@ -189,6 +298,16 @@ class Learner:
         The hybrid gain rule.
     gain_scope
         ``"trial"`` (one gain from all joints) or ``"joint"``.
+    following
+        The filters of the drift-free model-following error per joint
+        (:mod:`hilc_core.following`), or None without torque ILC.
+    qr_narrow
+        The Q_r the divergence monitor narrows to (the robust cutoff over the declared
+        uncertainty), or None if it cannot narrow (no reference ILC, or no cutoff holds).
+    monitor, monitor_window, monitor_growth
+        The divergence monitor's configuration (:class:`ILCParams`).
+    design
+        What Theorem 1 said over the declared uncertainty, or None if not evaluated.
     """
 
     setting: Setting
@@ -205,6 +324,12 @@ class Learner:
     window: FloatArray
     gain_rule: GainRule = field(default=paper_gains)
     gain_scope: str = "trial"
+    following: tuple[FollowingFilters, ...] | None = None
+    qr_narrow: ZeroPhaseLowPass | None = None
+    monitor: str = "off"
+    monitor_window: int = 3
+    monitor_growth: float = 1.3
+    design: RobustDesign | None = None
 
     @property
     def n_joints(self) -> int:
@@ -230,7 +355,7 @@ def make_learner(
     common: CommonParams,
     ilc: ILCParams,
     model: ModelParams | None = None,
-    gain_rule: GainRule = paper_gains,
+    gain_rule: GainRule | None = None,
 ) -> Learner:
     """Precompute the learner for a configuration.
 
@@ -243,7 +368,7 @@ def make_learner(
     model
         Nominal model to use instead of ``common.model`` (e.g. one 15 % off).
     gain_rule
-        The hybrid gain rule (eqs. 32-33 by default).
+        A hybrid gain rule to use instead of ``ilc.gain_rule``'s.
 
     Raises
     ------
@@ -255,7 +380,22 @@ def make_learner(
     dt, n = common.dt, common.n_samples
     n_ext = n + ilc.extension
     models = [joint_models(model, dt, j) for j in range(common.n_joints)]
+    design = _robust_design(common, ilc, model, setting)
     q = design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
+    qr, qu = q, q
+    if design is not None and ilc.q_design == "robust":
+        qr = design_q(design.q_r_hz, ilc.q_order, dt)
+        qu = design_q(design.q_u_hz, ilc.q_order, dt)
+    qr_narrow = None
+    if design is not None and design.q_r_robust_hz is not None:
+        qr_narrow = design_q(min(design.q_r_robust_hz, design.q_r_hz), ilc.q_order, dt)
+    if gain_rule is None:
+        floor_active = design is not None and design.floor_active
+        gain_rule = {
+            "paper": paper_gains,
+            "floored": floored_gains(ilc.gain_floor) if floor_active else paper_gains,
+            "fixed": fixed_gains(ilc.gain_floor),
+        }[ilc.gain_rule]
     freqs = np.linspace(0.5, 0.5 / dt, 2000)
     for m in models:
         for inverted, what in ((m.plu, "P̂lu^-1"), (m.pmu, "P̂mu^-1")):
@@ -273,11 +413,15 @@ def make_learner(
         lr = tuple(
             RationalFilter(np.zeros(0, complex), np.zeros(0, complex), 1.0, 0, dt) for _ in models
         )
-    pu = pu_inv = None
+    pu = pu_inv = following = None
     if setting.torque is not None:
         chosen = [m.plu if setting.torque == "L" else m.pmu for m in models]
         pu = tuple(RationalFilter.of_model(c) for c in chosen)
         pu_inv = tuple(inverse_of(c) for c in chosen)
+        following = tuple(
+            following_filters(model, common.feedback, dt, setting.torque, j)
+            for j in range(common.n_joints)
+        )
 
     k_ramp = round(ilc.start_ramp / dt)
     window = np.ones(n_ext)
@@ -294,11 +438,50 @@ def make_learner(
         lr=lr,
         pu=pu,
         pu_inv=pu_inv,
-        qr=q,
-        qu=q,
+        qr=qr,
+        qu=qu,
         window=window,
         gain_rule=gain_rule,
         gain_scope=ilc.gain_scope,
+        following=following,
+        qr_narrow=qr_narrow,
+        monitor=ilc.monitor,
+        monitor_window=ilc.monitor_window,
+        monitor_growth=ilc.monitor_growth,
+        design=design,
+    )
+
+
+def _robust_design(
+    common: CommonParams, ilc: ILCParams, model: ModelParams, setting: Setting
+) -> RobustDesign | None:
+    """Theorem 1 over the declared uncertainty, where the configuration needs it."""
+    needed = (
+        ilc.q_design == "robust"
+        or (ilc.gain_rule == "floored" and setting.torque is not None)
+        or (ilc.monitor == "fallback" and setting.reference is not None)
+    )
+    if (
+        not needed
+        or ilc.uncertainty <= 0.0
+        or (setting.reference is None and setting.torque is None)
+    ):
+        return None
+    # convergence imports this module (Setting, ILCParams): imported here, not at the top.
+    from .convergence import robust_q
+
+    r = robust_q(common, ilc, ilc.uncertainty, nominal_model=model)
+    q_r = r.q_r_cutoff_hz if r.q_r_cutoff_hz is not None else ilc.q_cutoff_hz
+    q_u = r.q_u_cutoff_hz if r.q_u_cutoff_hz is not None else ilc.q_cutoff_hz
+    return RobustDesign(
+        uncertainty=ilc.uncertainty,
+        beta_r_sup=r.beta_r_sup,
+        beta_u_sup=r.beta_u_sup,
+        q_r_robust_hz=r.q_r_cutoff_hz,
+        q_u_robust_hz=r.q_u_cutoff_hz,
+        q_r_hz=q_r if ilc.q_design == "robust" else ilc.q_cutoff_hz,
+        q_u_hz=q_u if ilc.q_design == "robust" else ilc.q_cutoff_hz,
+        floor_active=r.holds_u,
     )
 
 
@@ -323,12 +506,45 @@ class LearnerState:
     ep1_norm_sq
         ``sum_j ||e_p,1(j)||^2`` of the first learning trial per joint [rad^2], or None
         before it (the denominator of the gain rule).
+    history
+        Load RMS (worst joint, load encoder) of every trial learned from [rad].
+    since
+        Index in ``history`` from which the monitor looks for growth (after its last
+        action).
+    best_trial
+        The trial with the lowest load RMS so far (-1 before the first).
+    best_r_q, best_tau_nl
+        The arrays that trial ran with, or None before the first.
+    narrowed
+        Whether the monitor has narrowed Q_r to the robust cutoff.
+    frozen
+        Whether the monitor has stopped learning (the arrays stay the best trial's).
+    events
+        What the monitor did, oldest first.
     """
 
     next_trial_id: int
     r_q: FloatArray
     tau_nl: FloatArray
     ep1_norm_sq: FloatArray | None = None
+    history: tuple[float, ...] = ()
+    since: int = 0
+    best_trial: int = -1
+    best_r_q: FloatArray | None = None
+    best_tau_nl: FloatArray | None = None
+    narrowed: bool = False
+    frozen: bool = False
+    events: tuple[MonitorEvent, ...] = ()
+
+    @property
+    def best_rms(self) -> float | None:
+        """The best trial's load RMS [rad], or None before the first trial."""
+        return None if self.best_trial < 0 else self.history[self.best_trial_index]
+
+    @property
+    def best_trial_index(self) -> int:
+        """Index of the best trial in ``history`` (trials are learned from in order)."""
+        return self.best_trial - (self.next_trial_id - len(self.history))
 
 
 def initial_state(learner: Learner) -> LearnerState:
@@ -389,13 +605,22 @@ class Diagnostics:
     load_error
         q_ld - q_l measured by the load encoder [rad].
     e_p
-        Model-following error P̂u mu - q (eq. 21) [rad]; zeros without torque ILC.
+        Model-following error as the feedback loop sees it, ``Ŝp (P̂u mu - q)``
+        (eq. 21 weighted by eq. 15's nominal sensitivity, :mod:`hilc_core.following`)
+        [rad]; zeros without torque ILC.
+    e_p_open_loop
+        Eq. 21 literally, ``P̂u mu - q`` with the nominal model run open loop [rad]: it
+        drifts (kept as evidence, used for nothing); zeros without torque ILC.
     l_u_e_p
         L_u e_p = mu - P̂u^-1 q [N m]; zeros without torque ILC.
     gamma_u, gamma_r
         The gains used for this update (eqs. 32-33), shape ``(n_joints,)``.
     ep_norm_sq
         sum_j ||e_p,k(j)||^2 [rad^2], shape ``(n_joints,)``.
+    monitor
+        What the divergence monitor did after this trial, or None.
+    q_r_cutoff_hz
+        The cutoff of the Q_r this update used [Hz].
     """
 
     trial_id: int
@@ -406,6 +631,9 @@ class Diagnostics:
     gamma_u: FloatArray
     gamma_r: FloatArray
     ep_norm_sq: FloatArray
+    e_p_open_loop: FloatArray | None = None
+    monitor: MonitorEvent | None = None
+    q_r_cutoff_hz: float | None = None
 
     @property
     def load_rms(self) -> FloatArray:
@@ -488,21 +716,26 @@ def update(
     load_error = learner.q_ld[:, :n] - load
     zeros = np.zeros_like(load)
 
-    e_p = l_u_e_p = zeros
+    e_p = l_u_e_p = e_p_open = zeros
     ep_norm_sq = np.zeros(learner.n_joints)
     tau_nl = state.tau_nl
     if setting.torque is not None:
         assert learner.pu is not None
         assert learner.pu_inv is not None
+        assert learner.following is not None
         q_u = load if setting.torque == "L" else motor
         # eq. 21, the nominal plant starting at rest at the measured initial angle
-        e_p = _rows(learner.pu, mu, before="zero") - (q_u - q_u[:, :1])
+        e_p_open = _rows(learner.pu, mu, before="zero") - (q_u - q_u[:, :1])
+        e_p = np.stack([f.error(m, q) for f, m, q in zip(learner.following, mu, q_u, strict=True)])
         ep_norm_sq = np.sum(e_p**2, axis=-1)
         l_u_e_p = mu - _rows(learner.pu_inv, q_u)
     ep1 = ep_norm_sq if state.ep1_norm_sq is None else state.ep1_norm_sq
     gamma_u, gamma_r = _gains(learner, ep_norm_sq, ep1)
+    if state.frozen:
+        gamma_u, gamma_r = np.zeros_like(gamma_u), np.zeros_like(gamma_r)
+    qr = learner.qr_narrow if state.narrowed and learner.qr_narrow is not None else learner.qr
 
-    if setting.torque is not None:
+    if setting.torque is not None and not state.frozen:
         assert learner.pu_inv is not None
         q_u = load if setting.torque == "L" else motor
         mu_filtered = learner.qu.apply(_extend(mu, n_ext))
@@ -516,9 +749,12 @@ def update(
     if setting.reference is not None:
         assert learner.lr is not None
         e = load_error if setting.reference == "L" else learner.q_md[:, :n] - motor
-        e_filtered = learner.qr.apply(_extend(e, n_ext))
-        held = learner.qr.apply(_extend(state.r_q, n_ext))
-        r_q = (learner.window * (held + gamma_r[:, None] * _rows(learner.lr, e_filtered)))[:, :n]
+        if not state.frozen:
+            e_filtered = qr.apply(_extend(e, n_ext))
+            held = qr.apply(_extend(state.r_q, n_ext))
+            r_q = (learner.window * (held + gamma_r[:, None] * _rows(learner.lr, e_filtered)))[
+                :, :n
+            ]
 
     new_state = replace(
         state,
@@ -527,6 +763,7 @@ def update(
         tau_nl=tau_nl,
         ep1_norm_sq=ep1 if setting.torque is not None else None,
     )
+    new_state, event = _monitor(learner, state, new_state, float(np.max(_rms(load_error))))
     diagnostics = Diagnostics(
         trial_id=trial.trial_id,
         e=e,
@@ -536,8 +773,64 @@ def update(
         gamma_u=gamma_u,
         gamma_r=gamma_r,
         ep_norm_sq=ep_norm_sq,
+        e_p_open_loop=e_p_open,
+        monitor=event,
+        q_r_cutoff_hz=qr.cutoff_hz if setting.reference is not None else None,
     )
     return feedforward(learner, new_state), new_state, diagnostics
+
+
+def _rms(x: FloatArray) -> FloatArray:
+    return np.asarray(np.sqrt(np.mean(x**2, axis=-1)))
+
+
+def _monitor(
+    learner: Learner, ran: LearnerState, new: LearnerState, load_rms: float
+) -> tuple[LearnerState, MonitorEvent | None]:
+    """Record the trial's error and act on growth (:mod:`hilc_core.monitor`).
+
+    ``ran`` is the state the trial ran with (its arrays are the trial's), ``new`` the
+    update's result.
+    """
+    history = (*ran.history, load_rms)
+    best = ran.best_rms
+    if best is None or load_rms < best:
+        new = replace(
+            new,
+            history=history,
+            best_trial=new.next_trial_id - 1,
+            best_r_q=ran.r_q,
+            best_tau_nl=ran.tau_nl,
+        )
+    else:
+        new = replace(new, history=history)
+    if (
+        learner.monitor == "off"
+        or ran.frozen
+        or not growing(history[new.since :], learner.monitor_window, learner.monitor_growth)
+    ):
+        return new, None
+    assert new.best_r_q is not None
+    assert new.best_tau_nl is not None
+    narrow = learner.monitor == "fallback" and not ran.narrowed and learner.qr_narrow is not None
+    new = replace(
+        new,
+        r_q=new.best_r_q,
+        tau_nl=new.best_tau_nl,
+        since=len(history),
+        narrowed=ran.narrowed or narrow,
+        frozen=not narrow,
+    )
+    qr = learner.qr_narrow if new.narrowed and learner.qr_narrow is not None else learner.qr
+    event = MonitorEvent(
+        trial_id=new.next_trial_id - 1,
+        action="fallback" if narrow else "freeze",
+        load_rms=load_rms,
+        best_trial=new.best_trial,
+        best_rms=float(history[new.best_trial_index]),
+        q_r_cutoff_hz=qr.cutoff_hz if learner.setting.reference is not None else None,
+    )
+    return replace(new, events=(*new.events, event)), event
 
 
 def _gains(
@@ -560,6 +853,7 @@ def _gains(
 
 
 __all__ = [
+    "GAIN_RULES",
     "SETTINGS",
     "Diagnostics",
     "Feedforward",
@@ -567,10 +861,13 @@ __all__ = [
     "ILCParams",
     "Learner",
     "LearnerState",
+    "RobustDesign",
     "Setting",
     "TrialData",
     "Variant",
     "feedforward",
+    "fixed_gains",
+    "floored_gains",
     "initial_state",
     "make_learner",
     "paper_gains",

@@ -296,7 +296,8 @@ def _update_differences(true_model: ModelParams, key: str, n_updates: int) -> Fl
     ``x`` is the learner state's r_q (reference ILC) or tau_nl (torque ILC); x_0 = 0.
     """
     plant = LinearPlant(true_model, DT, motor_disturbance=_motor_disturbance())
-    learner = make_learner(COMMON, ILCParams(setting=key))
+    # Theorem 1's raw law: no divergence monitor acting on the growth it measures
+    learner = make_learner(COMMON, ILCParams(setting=key, monitor="off"))
     controller = FeedbackController.from_params(COMMON.feedback, DT)
     state = initial_state(learner)
     ff = feedforward(learner, state)

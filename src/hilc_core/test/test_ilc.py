@@ -51,7 +51,7 @@ def test_refilc_l_reduces_load_error_1e3_within_3_iterations() -> None:
 
 
 def test_hybrid_gains_follow_eqs_32_33() -> None:
-    learner = make_learner(COMMON, ILCParams(setting="refilc_l+trqilc_l"))
+    learner = make_learner(COMMON, ILCParams(setting="refilc_l+trqilc_l", gain_rule="paper"))
     controller_plant = _plant()
     controller = FeedbackController.from_params(COMMON.feedback, COMMON.dt)
     state = initial_state(learner)

@@ -38,8 +38,9 @@ class TrialMetrics:
         The same for the true (unquantized) load angle, per joint [rad]; None where the
         trial has no ground truth (a real robot) or it is incomplete.
     ep_rms
-        RMS of the model-following error e_p (eq. 21) per joint [rad]; 0 without torque
-        ILC.
+        RMS of the model-following error per joint, in the drift-free form the feedback
+        loop sees (``Ŝp e_p``, eq. 21 weighted by eq. 15: :mod:`hilc_core.following`)
+        [rad]; 0 without torque ILC.
     gamma_u, gamma_r
         The gains of the update after this trial (eqs. 32-33), per joint.
     counts
@@ -47,6 +48,9 @@ class TrialMetrics:
         empty for a complete trial.
     source
         Where the trial came from (its bag), or "" offline.
+    monitor
+        What the divergence monitor did after this trial (``fallback``, ``freeze``), or
+        "" (:mod:`hilc_core.monitor`).
     """
 
     trial_id: int
@@ -59,6 +63,7 @@ class TrialMetrics:
     gamma_r: tuple[float, ...]
     counts: Mapping[str, int] = field(default_factory=dict)
     source: str = ""
+    monitor: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types (floats survive a round trip exactly: ``repr`` is exact)."""
@@ -97,6 +102,7 @@ class TrialMetrics:
                 gamma_r=_floats(data["gamma_r"]),
                 counts={str(k): int(v) for k, v in dict(data.get("counts") or {}).items()},
                 source=str(data.get("source", "")),
+                monitor=str(data.get("monitor", "")),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"not a trial metrics record ({type(exc).__name__}: {exc})") from None
@@ -121,10 +127,11 @@ class TrialMetrics:
         if self.true_load_rms is not None:
             truth = f", true RMS {fmt(self.true_load_rms, ' rad')}"
         gaps = "".join(f", {k} {v}" for k, v in self.counts.items() if v)
+        monitor = f", divergence monitor: {self.monitor}" if self.monitor else ""
         return (
             f"trial {self.trial_id}: load RMS {fmt(self.load_rms, ' rad')}, "
             f"max {fmt(self.load_max, ' rad')}{truth}, e_p RMS {fmt(self.ep_rms, ' rad')}, "
-            f"gamma_u {fmt(self.gamma_u)}, gamma_r {fmt(self.gamma_r)}{gaps}"
+            f"gamma_u {fmt(self.gamma_u)}, gamma_r {fmt(self.gamma_r)}{gaps}{monitor}"
         )
 
 
@@ -168,6 +175,7 @@ def trial_metrics(
         gamma_r=_floats(diagnostics.gamma_r),
         counts=dict(counts or {}),
         source=source,
+        monitor=diagnostics.monitor.action if diagnostics.monitor is not None else "",
     )
 
 

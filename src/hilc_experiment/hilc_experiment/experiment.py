@@ -186,9 +186,13 @@ def _package_versions() -> dict[str, str]:
     return versions
 
 
+#: The sweep's worst RMS is taken from this iteration on (the learning transient is over).
+SWEEP_SETTLED_FROM = 5
+
+
 def _sweep_one(
     args: tuple[str, str, dict[str, float], int],
-) -> tuple[str, dict[str, float], float]:
+) -> tuple[str, dict[str, float], list[float]]:
     config_path, setting, direction, iterations = args
     config = HilcConfig.load(config_path)
     common, sim = config.common, config.sim
@@ -199,20 +203,80 @@ def _sweep_one(
     result = run_setting(
         JointSimulator(common, sim), learner, common.feedback, iterations, seed=sim.seed
     )
-    return setting, direction, max(result.metrics[-1].load_rms)
+    return setting, direction, [max(m.load_rms) for m in result.metrics]
 
 
 def run_sweep(
     config: Path, settings: Sequence[str], iterations: int, say: Callable[[str], None], workers: int
 ) -> dict[str, list[dict[str, Any]]]:
-    """Final RMS per setting for every sign combination of the model error (offline)."""
+    """Per setting and sign combination of the model error (offline): the load RMS of
+    every trial (worst joint), the final one, and the worst from iteration
+    :data:`SWEEP_SETTLED_FROM` on."""
     jobs = [(str(config), s, d, iterations) for d in sign_corners() for s in settings]
     out: dict[str, list[dict[str, Any]]] = {s: [] for s in settings}
+    settled = min(SWEEP_SETTLED_FROM, iterations)
     with ProcessPoolExecutor(max_workers=workers) as pool:
         for done, (setting, direction, rms) in enumerate(pool.map(_sweep_one, jobs), start=1):
-            out[setting].append({"direction": direction, "final_load_rms": rms})
+            out[setting].append(
+                {
+                    "direction": direction,
+                    "final_load_rms": rms[-1],
+                    "worst_load_rms_settled": max(rms[settled:]),
+                    "load_rms": rms,
+                }
+            )
             if done % 12 == 0 or done == len(jobs):
                 say(f"  sweep: {done}/{len(jobs)} runs")
+    return out
+
+
+#: Iterations of the robustness view (offline, the configured model error's direction).
+ROBUSTNESS_ITERATIONS = 30
+#: The gain rules compared side by side in the robustness view: (label, ILC overrides).
+GAIN_RULE_VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("paper", {"gain_rule": "paper"}),
+    ("floored", {"gain_rule": "floored"}),
+    ("fixed gamma_u = 1", {"gain_rule": "fixed", "gain_floor": 1.0}),
+    ("floored, no monitor", {"gain_rule": "floored", "monitor": "off"}),
+)
+
+
+def _offline_run(
+    config: HilcConfig, setting: str, nominal: ModelParams, iterations: int, **ilc: Any
+) -> dict[str, Any]:
+    common, sim = config.common, config.sim
+    params = dataclasses.replace(config.learner.ilc, setting=setting, **ilc)
+    learner = make_learner(common, params, model=nominal)
+    result = run_setting(
+        JointSimulator(common, sim), learner, common.feedback, iterations, seed=sim.seed
+    )
+    return {
+        "name": report.NAMES.get(setting, setting),
+        "ilc": {k: v for k, v in to_params(params).items() if k != "setting"},
+        "iterations": [m.to_dict() for m in result.metrics],
+        "monitor_events": [e.to_dict() for e in result.final_state.events],
+    }
+
+
+def run_robustness(
+    config: HilcConfig, settings: Sequence[str], say: Callable[[str], None]
+) -> dict[str, Any]:
+    """The robustness view: the configured model error's case over
+    :data:`ROBUSTNESS_ITERATIONS` iterations offline, every setting with the configured
+    learner, and RefILC(L)+TrqILC(L) under each gain rule of :data:`GAIN_RULE_VARIANTS`."""
+    error = config.experiment.model_error
+    nominal = perturbed(config.sim.plant, error.magnitude, error.direction())
+    n = ROBUSTNESS_ITERATIONS
+    out: dict[str, Any] = {"direction": error.direction(), "iterations": n, "settings": {}}
+    for setting in settings:
+        say(f"  {report.NAMES.get(setting, setting)}: {n + 1} trials offline")
+        out["settings"][setting] = _offline_run(config, setting, nominal, n)
+    out["gain_rules"] = {}
+    for label, overrides in GAIN_RULE_VARIANTS:
+        say(f"  RefILC(L)+TrqILC(L), gain rule {label}: {n + 1} trials offline")
+        out["gain_rules"][label] = _offline_run(
+            config, "refilc_l+trqilc_l", nominal, n, **overrides
+        )
     return out
 
 
@@ -335,9 +399,16 @@ def run_experiment(
         case_data["initial"] = initial.to_dict()
         results["cases"][case.key] = case_data
 
+    say(
+        f"robustness view (offline, {ROBUSTNESS_ITERATIONS} iterations, "
+        "the model error's direction)"
+    )
+    results["robustness"] = run_robustness(loaded, exp.settings, say)
     if sweep:
         say("robustness sweep (offline, every sign combination of the model error)")
-        results["sweep"] = run_sweep(config, exp.settings, iterations, say, workers)
+        results["sweep"] = run_sweep(
+            config, exp.settings, max(iterations, ROBUSTNESS_ITERATIONS), say, workers
+        )
 
     say("convergence analysis (Fig. 6)")
     analyses = uncertainty_analysis(common, ilc_base, nominal_model=sim.plant)
@@ -380,12 +451,10 @@ def _write_report(
         report.plot_model_following(s, case, out / f"model_following_{case}.png")
     report.plot_metrics(results, floor, out / "metrics_per_iteration.png")
     report.plot_fig6(analyses, path=out / "fig6_beta.png")
+    if "robustness" in results:
+        report.plot_robustness(results["robustness"], floor, out / "robustness.png")
     if "sweep" in results:
-        report.plot_sweep(
-            {k: [r["final_load_rms"] for r in v] for k, v in results["sweep"].items()},
-            floor,
-            out / "sweep_final_rms.png",
-        )
+        report.plot_sweep(results["sweep"], floor, out / "sweep_final_rms.png")
     report.write_json(results, out / "results.json")
     report.write_readme(results, floor, out / "README.md")
 

@@ -85,7 +85,8 @@ class SettingSeries:
     load_error_first, load_error_last
         Load error through the encoder in trial 0 and in the last trial [rad].
     e_p
-        Model-following error e_p per trial (eq. 21) [rad], ``(n_trials, n_samples)``,
+        Model-following error per trial, drift-free (``Ŝp e_p``, eqs. 21, 15) [rad],
+        ``(n_trials, n_samples)``,
         or None without torque ILC.
     """
 
@@ -158,13 +159,24 @@ def plot_model_following(series: Mapping[str, SettingSeries], case: str, path: P
                 lw=0.7,
                 label=f"iter. {k}" if k in (0, len(s.e_p) - 1) else None,
             )
+        ax.plot(
+            s.t,
+            np.abs(s.load_error_first) + 1e-16,
+            color="0.6",
+            lw=0.5,
+            label="load error, initial run",
+        )
         ax.set_yscale("log")
+        ax.set_ylim(bottom=1e-8)
         ax.set_xlabel("time [s]")
         ax.set_ylabel("|e_p| [rad]")
         ax.set_title(f"{NAMES.get(key, key)}")
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=8)
-    fig.suptitle(f"Model-following error e_p = P̂u μ - q (eq. 21), {CASE_TITLES.get(case, case)}")
+    fig.suptitle(
+        "Model-following error as the loop sees it, Ŝp (P̂u μ - q) (eqs. 21, 15), "
+        f"{CASE_TITLES.get(case, case)}"
+    )
     return _save(fig, path)
 
 
@@ -241,19 +253,81 @@ def realtime_table(results: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def plot_sweep(sweep: Mapping[str, Sequence[float]], floor: Floor, path: Path) -> Path:
-    """Distribution of the final RMS per setting over the robustness sweep."""
-    fig, ax = plt.subplots(figsize=(7, 4))
+def plot_sweep(sweep: Mapping[str, Sequence[Mapping[str, Any]]], floor: Floor, path: Path) -> Path:
+    """Distribution over the sweep's directions, per setting: the final RMS and the worst
+    RMS from the settled iteration on (results.json's ``sweep``)."""
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
     keys = list(sweep)
-    ax.boxplot([np.asarray(sweep[k]) for k in keys], showfliers=True)
-    ax.set_xticks(range(1, len(keys) + 1), [NAMES.get(k, k) for k in keys], fontsize=8)
-    ax.set_yscale("log")
-    ax.axhline(floor.rms, color="k", ls=":", lw=0.8, label="quantization floor (RMS)")
-    ax.set_ylabel("final RMS load error [rad]")
-    ax.set_title("Robustness: every sign combination of the model error")
-    ax.legend(fontsize=8)
-    ax.grid(alpha=0.3, which="both")
+    for ax, field, title in (
+        (axes[0], "final_load_rms", "final RMS"),
+        (axes[1], "worst_load_rms_settled", "worst RMS from iteration 5 on"),
+    ):
+        ax.boxplot([np.asarray([r[field] for r in sweep[k]]) for k in keys], showfliers=True)
+        ax.set_xticks(range(1, len(keys) + 1), [NAMES.get(k, k) for k in keys], fontsize=8)
+        ax.set_yscale("log")
+        for factor, ls in ((1.0, ":"), (2.0, "--")):
+            ax.axhline(
+                factor * floor.rms, color="k", ls=ls, lw=0.8, label=f"{factor:g} x floor (RMS)"
+            )
+        ax.set_ylabel("RMS load error [rad]")
+        ax.set_title(f"{title}, every sign combination of the model error", fontsize=10)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3, which="both")
     return _save(fig, path)
+
+
+def plot_robustness(robustness: Mapping[str, Any], floor: Floor, path: Path) -> Path:
+    """The robustness view: RMS load error per iteration over the long horizon, each
+    setting (left) and RefILC(L)+TrqILC(L) under each gain rule (right); the divergence
+    monitor's actions marked (x)."""
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), sharey=True)
+    for ax, group, title in (
+        (axes[0], robustness["settings"], "settings (configured learner)"),
+        (axes[1], robustness["gain_rules"], "RefILC(L)+TrqILC(L), gain rules"),
+    ):
+        for label, run in group.items():
+            rms = [worst(m["load_rms"]) for m in run["iterations"]]
+            line = ax.semilogy(range(len(rms)), rms, "o-", ms=3, label=NAMES.get(label, label))
+            for event in run.get("monitor_events", []):
+                k = int(event["trial_id"])
+                ax.plot(k, rms[k], "x", ms=10, mew=2, color=line[0].get_color())
+        for factor, ls in ((1.0, ":"), (1.5, "-."), (2.0, "--")):
+            ax.axhline(factor * floor.rms, color="k", ls=ls, lw=0.8, label=f"{factor:g} x floor")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("RMS load error [rad] (load encoder)")
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.suptitle(
+        f"Robustness view: {robustness['iterations']} iterations offline in the model "
+        "error's direction (x: divergence monitor acted)"
+    )
+    return _save(fig, path)
+
+
+def robustness_lines(robustness: Mapping[str, Any], floor: Floor) -> list[str]:
+    """Markdown table of the robustness view: per run, RMS at iteration 10, worst from
+    iteration 5 on, final, in floors, and what the monitor did."""
+    lines = [
+        "| run | RMS at iteration 10 | worst RMS, iterations 5+ | final RMS | monitor |",
+        "|---|---|---|---|---|",
+    ]
+    for group in ("settings", "gain_rules"):
+        for label, run in robustness[group].items():
+            rms = [worst(m["load_rms"]) for m in run["iterations"]]
+            name = NAMES.get(label, label) if group == "settings" else f"gain rule: {label}"
+            events = "; ".join(
+                f"{e['action']} at {e['trial_id']} (to trial {e['best_trial']})"
+                for e in run.get("monitor_events", [])
+            )
+
+            def cell(x: float) -> str:
+                return f"{x:.2e} ({x / floor.rms:.2f} x)"
+
+            it10 = cell(rms[10]) if len(rms) > 10 else "-"
+            settled = cell(max(rms[5:])) if len(rms) > 5 else "-"
+            lines.append(f"| {name} | {it10} | {settled} | {cell(rms[-1])} | {events or '-'} |")
+    return lines
 
 
 def write_json(data: Mapping[str, Any], path: Path) -> Path:
@@ -407,14 +481,28 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
                 f"- nominal model ({variant}): sup |beta_r| = {c['sup_beta_r']:.3g}, "
                 f"sup |beta_u| = {c['sup_beta_u']:.3g}; condition holds everywhere: {c['holds']}"
             )
+    if "robustness" in results:
+        rob = results["robustness"]
+        lines += [
+            "",
+            f"## Robustness view: {rob['iterations']} iterations in the model error's direction "
+            "(offline)",
+            "",
+            "Goals (issue 13): RefILC(L)+TrqILC(L) within 1.5 x the floor at iteration 10, and "
+            "within 2 x from iteration 5 to 30. `robustness.png` shows every iteration.",
+            "",
+            *robustness_lines(rob, floor),
+        ]
     if "sweep" in results:
         lines += ["", "## Robustness sweep (every sign combination of the model error)", ""]
         for key, runs in results["sweep"].items():
             values = np.array([r["final_load_rms"] for r in runs])
-            within = np.mean(values <= 1.5 * floor.rms)
+            settled = np.array([r.get("worst_load_rms_settled", np.nan) for r in runs])
             lines.append(
                 f"- {NAMES.get(key, key)}: final RMS median {np.median(values):.2e}, "
-                f"worst {values.max():.2e} rad; within 1.5 x floor in {within:.0%} of "
+                f"worst {values.max():.2e} rad; worst RMS from iteration 5 on: median "
+                f"{np.median(settled):.2e}, worst {np.max(settled):.2e} rad; within 2 x "
+                f"the floor from iteration 5 on in {int(np.sum(settled <= 2 * floor.rms))} of "
                 f"{len(values)} directions"
             )
     lines += [
@@ -424,7 +512,9 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
         "- `fig4_trajectory.png`: the desired load trajectory (Fig. 4)",
         "- `load_error_accurate.png`, `load_error_model_error.png`: load error after the last "
         "iteration and in the initial run (Figs. 7, 8b)",
-        "- `model_following_*.png`: |e_p| per iteration (Fig. 8a)",
+        "- `model_following_*.png`: |e_p| per iteration in the drift-free form the feedback "
+        "loop sees, beside the initial run's load error (Fig. 8a)",
+        "- `robustness.png`: RMS per iteration over the robustness view's iterations",
         "- `metrics_per_iteration.png`: RMS and max load error per iteration",
         "- `fig6_beta.png`: |beta_r|, |beta_u| with +-50 % uncertainty (Fig. 6)",
         "- `identification/frf_<joint>.png`, `identification/spectra_<joint>.png`: the "

@@ -132,8 +132,15 @@ class LearnerNode(HilcNode):
             "setting": session.setting.key,
             "state_dir": str(session.state_dir),
         }
+        state = session.state
+        if state.events:
+            values["monitor_actions"] = len(state.events)
+            values["monitor_last"] = state.events[-1].line()
+        values["learning_frozen"] = state.frozen
         if self._last_error is not None:
             return Status(ERROR, self._last_error, values)
+        if state.frozen:
+            return Status(WARN, state.events[-1].line() if state.events else "frozen", values)
         if self._last_gaps:
             return Status(WARN, f"the last bag had {self._last_gaps} gap(s)", values)
         return Status(OK, f"awaiting trial {session.next_trial_id}", values)

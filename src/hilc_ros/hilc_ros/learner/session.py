@@ -266,6 +266,8 @@ class LearnerSession:
         self.state = step.state
         self.processed = processed
         append_metrics(self.metrics_file, step.metrics)
+        if step.diagnostics.monitor is not None:
+            self.log(step.diagnostics.monitor.line())
         return step
 
     def close(self) -> None:

@@ -8,9 +8,16 @@ Layout of a state directory
 ``state.json``
     The commit point: format version, ``next_trial_id``, the configuration hash, the
     setting, the name and SHA-256 of the arrays file, the bags already processed, and the
-    metrics of the last update. Replaced atomically; whatever it names *is* the state.
+    metrics of the last update, and the divergence monitor's record (``monitor``: the load
+    RMS history, the best trial, whether Q_r is narrowed or learning frozen, its events).
+    Replaced atomically; whatever it names *is* the state.
+
+Format versions: 1 (before the divergence monitor) is refused with a message saying so: its
+configuration hash cannot match today's ILC parameters anyway, and a learner resumed
+without its monitor's history would not know its best trial. 2 is the current one.
 ``state-<next_trial_id>.npz``
-    The arrays (``r_q``, ``tau_nl``, ``ep1_norm_sq``) and ids. Written (and fsynced)
+    The arrays (``r_q``, ``tau_nl``, ``ep1_norm_sq``, and the divergence monitor's
+    ``best_r_q``, ``best_tau_nl``) and ids. Written (and fsynced)
     before the ``state.json`` that names it, under a name of its own, so that a crash at
     any instant leaves either the old or the new state, never a mix. Older files are kept:
     they are the learner's history, one per trial (a few hundred kB each).
@@ -42,10 +49,11 @@ import numpy as np
 from hilc_core.config import ConfigError, to_params
 from hilc_core.ilc import ILCParams, LearnerState
 from hilc_core.metrics import TrialMetrics
+from hilc_core.monitor import MonitorEvent
 from hilc_core.params import CommonParams
 
 #: Version of the state files; bumped on any incompatible change of their content.
-STATE_FORMAT = 1
+STATE_FORMAT = 2
 STATE_FILE = "state.json"
 LOCK_FILE = "lock"
 DEFAULT_METRICS_FILE = "metrics.jsonl"
@@ -156,6 +164,7 @@ def save_state(
     state_dir.mkdir(parents=True, exist_ok=True)
     npz = state_dir / arrays_file(state.next_trial_id)
     has_ep1 = state.ep1_norm_sq is not None
+    has_best = state.best_r_q is not None and state.best_tau_nl is not None
     with _atomic_file(npz) as f:
         np.savez(
             f,
@@ -164,6 +173,9 @@ def save_state(
             tau_nl=np.asarray(state.tau_nl, dtype=np.float64),
             has_ep1=np.bool_(has_ep1),
             ep1_norm_sq=np.asarray(state.ep1_norm_sq if has_ep1 else [], dtype=np.float64),
+            has_best=np.bool_(has_best),
+            best_r_q=np.asarray(state.best_r_q if has_best else [], dtype=np.float64),
+            best_tau_nl=np.asarray(state.best_tau_nl if has_best else [], dtype=np.float64),
             config_hash=np.str_(config_hash),
         )
     sidecar = {
@@ -175,6 +187,14 @@ def save_state(
         "arrays_sha256": _sha256(npz),
         "processed_bags": list(processed_bags),
         "last_metrics": last_metrics.to_dict() if last_metrics is not None else None,
+        "monitor": {
+            "history": list(state.history),
+            "since": state.since,
+            "best_trial": state.best_trial,
+            "narrowed": state.narrowed,
+            "frozen": state.frozen,
+            "events": [e.to_dict() for e in state.events],
+        },
         "saved_at": datetime.now(UTC).isoformat(timespec="milliseconds"),
     }
     path = state_dir / STATE_FILE
@@ -202,7 +222,13 @@ def load_state(state_dir: Path, expected_hash: str) -> PersistedState | None:
         raise StateError(f"{path}: cannot read the learner state ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != STATE_FORMAT:
         got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-        raise StateError(f"{path}: expected learner state format {STATE_FORMAT}, got {got!r}")
+        why = (
+            " (written before the divergence monitor, whose history it lacks); remove "
+            f"{state_dir} to start learning from scratch"
+            if got == 1
+            else ""
+        )
+        raise StateError(f"{path}: expected learner state format {STATE_FORMAT}, got {got!r}{why}")
     if meta.get("config_hash") != expected_hash:
         raise StateError(
             f"{path}: this state was learned under another configuration (config hash "
@@ -217,15 +243,34 @@ def load_state(state_dir: Path, expected_hash: str) -> PersistedState | None:
         raise StateError(f"{path}: cannot read its arrays file {npz} ({exc.strerror})") from None
     if digest != meta.get("arrays_sha256"):
         raise StateError(f"{npz}: content does not match the SHA-256 recorded in {path}")
+    monitor = meta.get("monitor")
+    try:
+        if not isinstance(monitor, dict):
+            raise ValueError(f"expected a mapping, got {type(monitor).__name__}")
+        history = tuple(float(v) for v in monitor["history"])
+        since, best_trial = int(monitor["since"]), int(monitor["best_trial"])
+        narrowed, frozen = bool(monitor["narrowed"]), bool(monitor["frozen"])
+        events = tuple(MonitorEvent.from_dict(e) for e in monitor["events"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise StateError(f"{path}: malformed divergence monitor record ({exc})") from None
     with np.load(npz, allow_pickle=False) as data:
         next_id = int(data["next_trial_id"])
         if next_id != meta.get("next_trial_id") or str(data["config_hash"]) != expected_hash:
             raise StateError(f"{npz}: ids do not match {path}")
+        has_best = bool(data["has_best"])
         state = LearnerState(
             next_trial_id=next_id,
             r_q=np.array(data["r_q"], dtype=np.float64),
             tau_nl=np.array(data["tau_nl"], dtype=np.float64),
             ep1_norm_sq=np.array(data["ep1_norm_sq"]) if bool(data["has_ep1"]) else None,
+            history=history,
+            since=since,
+            best_trial=best_trial,
+            best_r_q=np.array(data["best_r_q"], dtype=np.float64) if has_best else None,
+            best_tau_nl=np.array(data["best_tau_nl"], dtype=np.float64) if has_best else None,
+            narrowed=narrowed,
+            frozen=frozen,
+            events=events,
         )
     last = meta.get("last_metrics")
     return PersistedState(

@@ -150,8 +150,8 @@ learner:
       start_ramp: 0.2                  # s, raised-cosine ramp of the updates, before the 1st move
       extension: 600                   # held samples past the trial's end for the filters
       gain_scope: trial                # trial (one gain from all joints, eq. 32) | joint
-      gain_rule: floored               # paper | floored (gamma_u >= gain_floor where Theorem 1 holds) | fixed
-      gain_floor: 0.5                  # docs/ROBUSTNESS.md: any floor in (0, 1] converges if beta_u < 1
+      gain_rule: theorem1              # paper | theorem1 | floored | fixed (docs/ROBUSTNESS.md)
+      gain_floor: 0.5                  # gamma_u floor of the floored rule, gamma_u of the fixed one
       uncertainty: 0.15                # declared +- relative uncertainty of the model's dynamic parameters
       q_design: fixed                  # fixed (q_cutoff_hz) | robust (highest cutoff meeting Theorem 1)
       monitor: freeze                  # divergence monitor: freeze | fallback (narrow Q_r) | off

@@ -56,11 +56,11 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 from numpy.typing import NDArray
-from scipy import optimize
+from scipy import linalg, optimize
 
 from .controller import FeedbackController
 from .ilc import ILCParams, Setting, Variant, parse_setting
-from .models import JointModels, joint_models, perturbed, sign_corners
+from .models import JointModels, joint_models, perturbed, sign_corners, state_space
 from .params import DYNAMIC_PARAMETERS, CommonParams, FeedbackParams, ModelParams
 from .qfilter import ZeroPhaseLowPass, design_q
 from .types import ComplexArray, FloatArray
@@ -598,6 +598,15 @@ class RobustQ:
         cutoff [-], or None for a stage the setting does not run.
     all_stable
         Whether every true plant's feedback loop is stable (else nothing holds).
+    gamma_r_best
+        The reference gain of eq. 33 (on :data:`GAMMA_GRID`) that minimizes
+        ``sup |Q_r (1 - gamma_r L_r P_eu,r)|`` over the set with the configured Q_r, or
+        None without reference ILC. A gain below 1 turns ``1 - G`` into
+        ``1 - gamma G``: where ``Re G > 0`` that is inside the unit circle for
+        ``gamma < 2 Re G / |G|^2``, so a model error that breaks eq. 20 at gain 1 (a phase
+        error of G near the loop's lightly damped pair) may not break it at gain 1/2.
+    beta_r_at_gamma
+        That minimum [-].
     """
 
     magnitude: float
@@ -607,6 +616,8 @@ class RobustQ:
     beta_r_sup: float | None
     beta_u_sup: float | None
     all_stable: bool
+    gamma_r_best: float | None = None
+    beta_r_at_gamma: float | None = None
 
     @property
     def holds_u(self) -> bool:
@@ -693,23 +704,27 @@ def robust_q(
     nominal_model = common.model if nominal_model is None else nominal_model
     dt = common.dt
     freq = default_frequencies(dt)
-    ones = np.ones_like(freq)
-    nominal = make_loop(nominal_model, common.feedback, dt, joint).response(freq)
+    nominal = _fast_response(nominal_model, common.feedback, dt, freq, joint)
     weights = uncertainty_directions(n_random, seed)
     w_r = np.zeros_like(freq)
     w_u = np.zeros_like(freq)
-    stable = True
+    g_r: list[ComplexArray] = []
+    stable = nominal.stable
     for w in weights:
         direction = dict(zip(DYNAMIC_PARAMETERS, (float(x) for x in w), strict=True))
-        true = make_loop(perturbed(nominal_model, magnitude, direction), common.feedback, dt, joint)
-        response = true.response(freq)
+        true = _fast_response(
+            perturbed(nominal_model, magnitude, direction), common.feedback, dt, freq, joint
+        )
         stable = stable and true.stable
         if setting.reference is not None:
-            w_r = np.maximum(
-                w_r, beta_curves(response, nominal, ones, ones, setting.reference).beta_r
-            )
+            v = setting.reference
+            g = true.pu(v) / nominal.pu(v) * true.sensitivity / nominal.sensitivity
+            g_r.append(g)
+            w_r = np.maximum(w_r, np.abs(1.0 - g))  # eq. 20 without Q
         if setting.torque is not None:
-            w_u = np.maximum(w_u, beta_curves(response, nominal, ones, ones, setting.torque).beta_u)
+            v = setting.torque
+            ratio = true.pu(v) / nominal.pu(v)
+            w_u = np.maximum(w_u, np.abs((1.0 - ratio) * true.sensitivity))  # eq. 27
     q = _q_filter(ilc, dt).frequency_response(freq)
 
     def design(active: bool, weight: FloatArray) -> tuple[float | None, float | None]:
@@ -720,7 +735,50 @@ def robust_q(
 
     q_r, beta_r = design(setting.reference is not None, w_r)
     q_u, beta_u = design(setting.torque is not None, w_u)
-    return RobustQ(magnitude, len(weights), q_r, q_u, beta_r, beta_u, stable)
+    gamma_r, beta_at = None, None
+    if g_r:
+        # eq. 33's gain inside eq. 20: sup |Q_r (1 - gamma_r L_r P_eu,r)| over the set
+        g = np.stack(g_r)
+        sups = [float(np.max(q * np.abs(1.0 - gamma * g))) for gamma in GAMMA_GRID]
+        best = int(np.argmin(sups))
+        gamma_r, beta_at = float(GAMMA_GRID[best]), sups[best]
+    return RobustQ(magnitude, len(weights), q_r, q_u, beta_r, beta_u, stable, gamma_r, beta_at)
+
+
+#: The reference gains searched by :func:`robust_q` (eq. 33's gamma_r).
+GAMMA_GRID = np.round(np.arange(0.05, 1.0001, 0.05), 2)
+
+
+def _fast_response(
+    model: ModelParams, feedback: FeedbackParams, dt: float, freq_hz: FloatArray, joint: int
+) -> LoopResponse:
+    """Pmu, Plu, C, Sp of one plant from its ZOH state space (one matrix exponential).
+
+    The resolvent ``C (zI - Ad)^-1 Bd`` is evaluated by linear solves, which keeps the
+    digits near ``z = 1`` that polynomial evaluation loses; the closed-loop poles are the
+    eigenvalues of the discrete loop's state matrix. Equal to :meth:`Loop.response` to
+    rounding (tested), at a fraction of its cost (it runs once per plant of the set).
+    """
+    a = np.asarray(state_space(model, joint).A, dtype=float)
+    b = np.asarray(state_space(model, joint).B, dtype=float)[:, :1]
+    n = a.shape[0]
+    m = np.zeros((n + 1, n + 1))
+    m[:n, :n], m[:n, n:] = a * dt, b * dt
+    e = linalg.expm(m)
+    ad, bd = e[:n, :n], e[:n, n:]
+    z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * dt)
+    x = np.linalg.solve(z[:, None, None] * np.eye(n) - ad, np.broadcast_to(bd, (len(z), n, 1)))
+    pmu, plu = x[:, 0, 0], x[:, 2, 0]
+    c_tf = FeedbackController.from_params(feedback, dt).transfer_function(joint)
+    c = np.asarray(c_tf(z), dtype=np.complex128).reshape(z.shape)
+    ctrl = ct.ss(c_tf)
+    ac, bc, cc, dc = (np.asarray(v, dtype=float) for v in (ctrl.A, ctrl.B, ctrl.C, ctrl.D))
+    c_m = np.zeros((1, n))
+    c_m[0, 0] = 1.0
+    a_cl = np.block([[ad - bd @ dc @ c_m, bd @ cc], [-bc @ c_m, ac]])
+    radius = float(np.max(np.abs(np.linalg.eigvals(a_cl))))
+    freq = np.asarray(freq_hz, dtype=float)
+    return LoopResponse(freq, pmu, plu, c, 1.0 / (1.0 + c * pmu), radius)
 
 
 __all__ = [

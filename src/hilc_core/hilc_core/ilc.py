@@ -39,7 +39,7 @@ Numerical choices (each addresses a pitfall of SCENARIO.md):
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -122,7 +122,7 @@ def parse_setting(text: str) -> Setting:
 
 #: The configurable gain rules (``ilc.gain_rule``); the floored one is floored only where
 #: Theorem 1 holds for the torque ILC (:func:`make_learner`).
-GAIN_RULES = ("paper", "floored", "fixed")
+GAIN_RULES = ("paper", "theorem1", "floored", "fixed")
 
 
 @dataclass(frozen=True)
@@ -150,10 +150,11 @@ class ILCParams:
         choices=("trial", "joint"),
     )
     gain_rule: str = param(
-        "floored",
-        "hybrid gain rule: paper (eqs. 32-33's example on the drift-free e_p), floored (the "
-        "same, gamma_u >= gain_floor where Theorem 1's beta_u < 1 holds over the declared "
-        "uncertainty), fixed (gamma_u = gain_floor throughout)",
+        "theorem1",
+        "hybrid gain rule: paper (eqs. 32-33's example on the drift-free e_p), theorem1 (the "
+        "same with gamma_u floored where Theorem 1's beta_u < 1 holds over the declared "
+        "uncertainty, at 2 (1 - gamma_r*), gamma_r* the reference gain minimizing eq. 20's "
+        "sup over it), floored (the floor is gain_floor), fixed (gamma_u = gain_floor)",
         choices=GAIN_RULES,
     )
     gain_floor: float = param(
@@ -255,7 +256,10 @@ class RobustDesign:
     q_r_hz, q_u_hz
         The cutoffs the learner uses from the start [Hz].
     floor_active
-        Whether the floored gain rule's floor applies (Theorem 1 holds for the torque ILC).
+        Whether the floored gain rules' floor applies (Theorem 1 holds for the torque ILC).
+    gamma_r_best
+        The reference gain minimizing eq. 20's sup over the set (None without reference
+        ILC), and ``beta_r_at_gamma`` that minimum.
     """
 
     uncertainty: float
@@ -266,6 +270,8 @@ class RobustDesign:
     q_r_hz: float
     q_u_hz: float
     floor_active: bool
+    gamma_r_best: float | None = None
+    beta_r_at_gamma: float | None = None
 
 
 @dataclass(frozen=True)
@@ -295,19 +301,16 @@ class Learner:
     window
         Start taper over the extended horizon.
     gain_rule
-        The hybrid gain rule.
+        An explicit hybrid gain rule, or None for the configured one (:attr:`rule`).
     gain_scope
         ``"trial"`` (one gain from all joints) or ``"joint"``.
     following
         The filters of the drift-free model-following error per joint
         (:mod:`hilc_core.following`), or None without torque ILC.
-    qr_narrow
-        The Q_r the divergence monitor narrows to (the robust cutoff over the declared
-        uncertainty), or None if it cannot narrow (no reference ILC, or no cutoff holds).
     monitor, monitor_window, monitor_growth
         The divergence monitor's configuration (:class:`ILCParams`).
-    design
-        What Theorem 1 said over the declared uncertainty, or None if not evaluated.
+    design_inputs
+        What :attr:`design` is computed from, or None.
     """
 
     setting: Setting
@@ -322,14 +325,51 @@ class Learner:
     qr: ZeroPhaseLowPass
     qu: ZeroPhaseLowPass
     window: FloatArray
-    gain_rule: GainRule = field(default=paper_gains)
+    gain_rule: GainRule | None = None
     gain_scope: str = "trial"
     following: tuple[FollowingFilters, ...] | None = None
-    qr_narrow: ZeroPhaseLowPass | None = None
     monitor: str = "off"
     monitor_window: int = 3
     monitor_growth: float = 1.3
-    design: RobustDesign | None = None
+    design_inputs: tuple[CommonParams, ILCParams, ModelParams] | None = None
+
+    @property
+    def design(self) -> RobustDesign | None:
+        """Theorem 1 over the declared uncertainty, or None where nothing needs it.
+
+        Evaluated on first use (``robust_q`` caches it), so that a learner node starts
+        without the ~64 discretizations the set costs.
+        """
+        if self.design_inputs is None:
+            return None
+        return _robust_design(*self.design_inputs)
+
+    @property
+    def rule(self) -> GainRule:
+        """The hybrid gain rule in force: the explicit one, else the configured one."""
+        if self.gain_rule is not None:
+            return self.gain_rule
+        assert self.design_inputs is not None
+        ilc = self.design_inputs[1]
+        design = self.design
+        if ilc.gain_rule == "fixed":
+            return fixed_gains(ilc.gain_floor)
+        if ilc.gain_rule == "paper" or design is None or not design.floor_active:
+            return paper_gains
+        if ilc.gain_rule == "floored":
+            return floored_gains(ilc.gain_floor)
+        if design.gamma_r_best is None:
+            return paper_gains
+        return floored_gains(min(1.0, 2.0 * (1.0 - design.gamma_r_best)))
+
+    @property
+    def qr_narrow(self) -> ZeroPhaseLowPass | None:
+        """The Q_r the divergence monitor narrows to (the robust cutoff over the declared
+        uncertainty), or None if it cannot narrow (no reference ILC, no cutoff holds)."""
+        design = self.design
+        if design is None or design.q_r_robust_hz is None:
+            return None
+        return design_q(min(design.q_r_robust_hz, design.q_r_hz), self.qr.order, self.dt)
 
     @property
     def n_joints(self) -> int:
@@ -380,22 +420,13 @@ def make_learner(
     dt, n = common.dt, common.n_samples
     n_ext = n + ilc.extension
     models = [joint_models(model, dt, j) for j in range(common.n_joints)]
-    design = _robust_design(common, ilc, model, setting)
     q = design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
     qr, qu = q, q
-    if design is not None and ilc.q_design == "robust":
-        qr = design_q(design.q_r_hz, ilc.q_order, dt)
-        qu = design_q(design.q_u_hz, ilc.q_order, dt)
-    qr_narrow = None
-    if design is not None and design.q_r_robust_hz is not None:
-        qr_narrow = design_q(min(design.q_r_robust_hz, design.q_r_hz), ilc.q_order, dt)
-    if gain_rule is None:
-        floor_active = design is not None and design.floor_active
-        gain_rule = {
-            "paper": paper_gains,
-            "floored": floored_gains(ilc.gain_floor) if floor_active else paper_gains,
-            "fixed": fixed_gains(ilc.gain_floor),
-        }[ilc.gain_rule]
+    if ilc.q_design == "robust":
+        design = _robust_design(common, ilc, model)
+        if design is not None:
+            qr = design_q(design.q_r_hz, ilc.q_order, dt)
+            qu = design_q(design.q_u_hz, ilc.q_order, dt)
     freqs = np.linspace(0.5, 0.5 / dt, 2000)
     for m in models:
         for inverted, what in ((m.plu, "P̂lu^-1"), (m.pmu, "P̂mu^-1")):
@@ -444,21 +475,19 @@ def make_learner(
         gain_rule=gain_rule,
         gain_scope=ilc.gain_scope,
         following=following,
-        qr_narrow=qr_narrow,
         monitor=ilc.monitor,
         monitor_window=ilc.monitor_window,
         monitor_growth=ilc.monitor_growth,
-        design=design,
+        design_inputs=(common, ilc, model),
     )
 
 
-def _robust_design(
-    common: CommonParams, ilc: ILCParams, model: ModelParams, setting: Setting
-) -> RobustDesign | None:
+def _robust_design(common: CommonParams, ilc: ILCParams, model: ModelParams) -> RobustDesign | None:
     """Theorem 1 over the declared uncertainty, where the configuration needs it."""
+    setting = parse_setting(ilc.setting)
     needed = (
         ilc.q_design == "robust"
-        or (ilc.gain_rule == "floored" and setting.torque is not None)
+        or (ilc.gain_rule in ("floored", "theorem1") and setting.torque is not None)
         or (ilc.monitor == "fallback" and setting.reference is not None)
     )
     if (
@@ -482,6 +511,8 @@ def _robust_design(
         q_r_hz=q_r if ilc.q_design == "robust" else ilc.q_cutoff_hz,
         q_u_hz=q_u if ilc.q_design == "robust" else ilc.q_cutoff_hz,
         floor_active=r.holds_u,
+        gamma_r_best=r.gamma_r_best,
+        beta_r_at_gamma=r.beta_r_at_gamma,
     )
 
 
@@ -848,8 +879,8 @@ def _gains(
     if learner.gain_scope == "trial":
         total = np.full(n, float(np.sum(ep_norm_sq)))
         total1 = np.full(n, float(np.sum(ep1_norm_sq)))
-        return learner.gain_rule(total, total1)
-    return learner.gain_rule(ep_norm_sq, ep1_norm_sq)
+        return learner.rule(total, total1)
+    return learner.rule(ep_norm_sq, ep1_norm_sq)
 
 
 __all__ = [

@@ -37,9 +37,11 @@ DIVERGENT = {"15% error, resonances down": perturbed(SIM.plant, 0.15, LOWER)}
 
 
 @functools.cache
-def _run(case: str, setting: str, iterations: int) -> tuple[TrialMetrics, ...]:
+def _run(
+    case: str, setting: str, iterations: int, monitor: str = "freeze"
+) -> tuple[TrialMetrics, ...]:
     nominal = {**NOMINALS, **DIVERGENT}[case]
-    learner = make_learner(COMMON, ILCParams(setting=setting), model=nominal)
+    learner = make_learner(COMMON, ILCParams(setting=setting, monitor=monitor), model=nominal)
     plant = JointSimulator(COMMON, SIM)
     return run_setting(plant, learner, COMMON.feedback, iterations, seed=SIM.seed).metrics
 
@@ -76,7 +78,33 @@ def test_reference_ilc_diverges_as_theorem1_predicts_when_beta_exceeds_1() -> No
     by at most beta_r per iteration (the growing 10-12 Hz part is only part of the RMS)."""
     beta = _beta_r(DIVERGENT["15% error, resonances down"])
     assert beta > 1.0
-    rms = np.array([m.load_rms[0] for m in _run("15% error, resonances down", "refilc_l", 10)])
+    # the raw law: no divergence monitor stepping in
+    runs = _run("15% error, resonances down", "refilc_l", 10, "off")
+    rms = np.array([m.load_rms[0] for m in runs])
     growth = rms[6:] / rms[5:-1]
     assert np.all(growth > 1.0), growth
     assert np.all(growth <= beta), (growth, beta)
+
+
+def test_divergence_monitor_freezes_at_the_best_trial() -> None:
+    """The same divergent case with the monitor (freeze): it acts once the RMS has risen
+    for ``monitor_window`` trials to ``monitor_growth`` x the best, and from then on every
+    trial runs the best trial's arrays: the simulator is deterministic, so each repeats the
+    best trial's error exactly, where the raw law keeps growing."""
+    params = ILCParams(setting="refilc_l")
+    raw = np.array(
+        [m.load_rms[0] for m in _run("15% error, resonances down", "refilc_l", 14, "off")]
+    )
+    metrics = _run("15% error, resonances down", "refilc_l", 14, "freeze")
+    rms = np.array([m.load_rms[0] for m in metrics])
+    acted = [m.trial_id for m in metrics if m.monitor]
+    assert len(acted) == 1, acted
+    k = acted[0]
+    assert [m.monitor for m in metrics if m.monitor] == ["freeze"]
+    best = int(np.argmin(rms[: k + 1]))
+    window = rms[k - params.monitor_window : k + 1]
+    assert np.all(np.diff(window) > 0.0)
+    assert rms[k] >= params.monitor_growth * rms[best]
+    np.testing.assert_array_equal(rms[: k + 1], raw[: k + 1])  # the same law until then
+    np.testing.assert_allclose(rms[k + 1 :], rms[best], rtol=1e-12)
+    assert raw[-1] > 1.5 * rms[best]  # what it prevented

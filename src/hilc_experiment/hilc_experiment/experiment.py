@@ -241,9 +241,12 @@ GAIN_RULE_VARIANTS: tuple[tuple[str, dict[str, Any]], ...] = (
 )
 
 
-def _offline_run(
+def offline_run(
     config: HilcConfig, setting: str, nominal: ModelParams, iterations: int, **ilc: Any
 ) -> dict[str, Any]:
+    """One setting offline around joint_sim's simulator with the nominal model ``nominal``
+    and the configured learner (``ilc`` overrides its parameters): the metrics of every
+    trial and the divergence monitor's events, as results.json keeps them."""
     common, sim = config.common, config.sim
     params = dataclasses.replace(config.learner.ilc, setting=setting, **ilc)
     learner = make_learner(common, params, model=nominal)
@@ -270,13 +273,11 @@ def run_robustness(
     out: dict[str, Any] = {"direction": error.direction(), "iterations": n, "settings": {}}
     for setting in settings:
         say(f"  {report.NAMES.get(setting, setting)}: {n + 1} trials offline")
-        out["settings"][setting] = _offline_run(config, setting, nominal, n)
+        out["settings"][setting] = offline_run(config, setting, nominal, n)
     out["gain_rules"] = {}
     for label, overrides in GAIN_RULE_VARIANTS:
         say(f"  RefILC(L)+TrqILC(L), gain rule {label}: {n + 1} trials offline")
-        out["gain_rules"][label] = _offline_run(
-            config, "refilc_l+trqilc_l", nominal, n, **overrides
-        )
+        out["gain_rules"][label] = offline_run(config, "refilc_l+trqilc_l", nominal, n, **overrides)
     return out
 
 

@@ -9,6 +9,7 @@ the node must keep running and learn from the next good bag.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -31,6 +32,7 @@ from hilc_core.ilc import (
     update,
 )
 from hilc_core.metrics import TrialMetrics
+from hilc_core.monitor import MonitorEvent
 from hilc_core.params import CommonParams, TrajectoryParams
 from hilc_core.runner import run_trial
 from hilc_experiment.orchestrate import find_executable
@@ -114,6 +116,40 @@ def test_state_round_trip_is_exact(tmp_path: Path) -> None:
         assert got.last_metrics == _metrics(2)
         # no temporary file is left behind by the atomic writes
         assert not [p for p in d.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_monitor_record_round_trips_and_format_1_is_refused(tmp_path: Path) -> None:
+    """State format 2 keeps the divergence monitor's record exactly; a format-1 state (no
+    record) is refused with a message that says so."""
+    base = _state(6)
+    rng = np.random.default_rng(1)
+    event = MonitorEvent(5, "fallback", 3.2e-5, 2, 2.1e-5, 9.6)
+    state = dataclasses.replace(
+        base,
+        history=(4e-4, 1.9e-4, 2.1e-5, 2.5e-5, 2.9e-5, 3.2e-5),
+        since=6,
+        best_trial=2,
+        best_r_q=rng.standard_normal((2, 5)),
+        best_tau_nl=rng.standard_normal((2, 5)),
+        narrowed=True,
+        events=(event,),
+    )
+    save_state(
+        tmp_path, state, config_hash="abc", setting="x", processed_bags=[], last_metrics=None
+    )
+    got = load_state(tmp_path, "abc")
+    assert got is not None
+    for name in ("history", "since", "best_trial", "narrowed", "frozen", "events"):
+        assert getattr(got.state, name) == getattr(state, name), name
+    assert got.state.best_rms == 2.1e-5
+    np.testing.assert_array_equal(got.state.best_r_q, state.best_r_q)
+    np.testing.assert_array_equal(got.state.best_tau_nl, state.best_tau_nl)
+    meta = json.loads((tmp_path / STATE_FILE).read_text())
+    meta["format"] = 1
+    del meta["monitor"]
+    (tmp_path / STATE_FILE).write_text(json.dumps(meta))
+    with pytest.raises(StateError, match=r"format 2, got 1 .*before the divergence monitor"):
+        load_state(tmp_path, "abc")
 
 
 def test_no_state_yet_is_none(tmp_path: Path) -> None:

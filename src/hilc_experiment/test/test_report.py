@@ -62,3 +62,27 @@ def test_fig6_plot(grid50: dict[Variant, UncertaintyResult], tmp_path: Path) -> 
         assert min(np.min(line.get_xdata()) for line in ax.get_lines()[:1]) == pytest.approx(
             2 * np.pi * f[0]
         )
+
+
+def test_robustness_view_reports_the_runs_it_is_given(tmp_path: Path) -> None:
+    """The robustness table and plots from real offline runs (accurate case, 11 trials):
+    each row's cells are the run's own RMS at iteration 10, worst from 5 on, and final."""
+    from hilc_experiment.config import HilcConfig, default_config_path
+    from hilc_experiment.experiment import offline_run
+    from hilc_experiment.report import Floor, plot_robustness, plot_sweep, robustness_lines
+
+    config = HilcConfig.load(default_config_path())
+    run = offline_run(config, "refilc_l", config.sim.plant, 10)
+    rob = {"iterations": 10, "settings": {"refilc_l": run}, "gain_rules": {"paper": run}}
+    floor = Floor(2 * np.pi / 144000)
+    rms = [max(m["load_rms"]) for m in run["iterations"]]
+    lines = robustness_lines(rob, floor)
+    assert len(lines) == 4
+    for row in lines[2:]:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        assert cells[1].startswith(f"{rms[10]:.2e}")
+        assert cells[2].startswith(f"{max(rms[5:]):.2e}")
+        assert cells[3].startswith(f"{rms[-1]:.2e}")
+    assert plot_robustness(rob, floor, tmp_path / "r.png").stat().st_size > 10_000
+    sweep = {"refilc_l": [{"final_load_rms": rms[-1], "worst_load_rms_settled": max(rms[5:])}]}
+    assert plot_sweep(sweep, floor, tmp_path / "s.png").stat().st_size > 10_000

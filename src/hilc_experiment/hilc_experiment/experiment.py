@@ -212,21 +212,40 @@ def run_sweep(
     """Per setting and sign combination of the model error (offline): the load RMS of
     every trial (worst joint), the final one, and the worst from iteration
     :data:`SWEEP_SETTLED_FROM` on."""
-    jobs = [(str(config), s, d, iterations) for d in sign_corners() for s in settings]
-    out: dict[str, list[dict[str, Any]]] = {s: [] for s in settings}
-    settled = min(SWEEP_SETTLED_FROM, iterations)
+    loaded = HilcConfig.load(config)
+    error = loaded.experiment.model_error
+    # A parameter whose true value is 0 (dl) is 0 either way: directions that differ only
+    # there give the same nominal model, and the same (deterministic) run.
+    seen: set[str] = set()
+    unique: list[dict[str, float]] = []
+    keys: list[str] = []
+    for d in sign_corners():
+        key = repr(to_params(perturbed(loaded.sim.plant, error.magnitude, d)))
+        keys.append(key)
+        if key not in seen:
+            seen.add(key)
+            unique.append(d)
+    jobs = [(str(config), s, d, iterations) for d in unique for s in settings]
+    runs: dict[tuple[str, str], list[float]] = {}
     with ProcessPoolExecutor(max_workers=workers) as pool:
         for done, (setting, direction, rms) in enumerate(pool.map(_sweep_one, jobs), start=1):
+            key = repr(to_params(perturbed(loaded.sim.plant, error.magnitude, direction)))
+            runs[(setting, key)] = rms
+            if done % 12 == 0 or done == len(jobs):
+                say(f"  sweep: {done}/{len(jobs)} runs ({len(unique)} distinct nominal models)")
+    settled = min(SWEEP_SETTLED_FROM, iterations)
+    out: dict[str, list[dict[str, Any]]] = {s: [] for s in settings}
+    for d, key in zip(sign_corners(), keys, strict=True):
+        for setting in settings:
+            rms = runs[(setting, key)]
             out[setting].append(
                 {
-                    "direction": direction,
+                    "direction": d,
                     "final_load_rms": rms[-1],
                     "worst_load_rms_settled": max(rms[settled:]),
                     "load_rms": rms,
                 }
             )
-            if done % 12 == 0 or done == len(jobs):
-                say(f"  sweep: {done}/{len(jobs)} runs")
     return out
 
 

@@ -58,7 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, optimize
 
-from .controller import FeedbackController
+from .controller import Controller, make_controller
 from .ilc import ILCParams, Setting, Variant, parse_setting
 from .models import JointModels, joint_models, perturbed, sign_corners, state_space
 from .params import DYNAMIC_PARAMETERS, CommonParams, FeedbackParams, ModelParams
@@ -180,7 +180,17 @@ def make_loop(model: ModelParams, feedback: FeedbackParams, dt: float, joint: in
         The models, C(z) and the closed loop's largest pole radius.
     """
     models = joint_models(model, dt, joint)
-    c_tf = FeedbackController.from_params(feedback, dt).transfer_function(joint)
+    c_tf = make_controller(feedback, dt).transfer_function(joint)
+    return Loop(models, c_tf, _closed_loop_radius(c_tf, models.pmu.tf()))
+
+
+def lti_loop(models: JointModels, controller: Controller, joint: int = 0) -> Loop:
+    """The loop of user models (e.g. :meth:`JointModels.from_lti`) under any controller.
+
+    The same :class:`Loop` as :func:`make_loop` builds from parameters, for
+    :func:`beta_curves` with models and controllers given as LTI objects.
+    """
+    c_tf = controller.transfer_function(joint)
     return Loop(models, c_tf, _closed_loop_radius(c_tf, models.pmu.tf()))
 
 
@@ -769,7 +779,7 @@ def _fast_response(
     z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * dt)
     x = np.linalg.solve(z[:, None, None] * np.eye(n) - ad, np.broadcast_to(bd, (len(z), n, 1)))
     pmu, plu = x[:, 0, 0], x[:, 2, 0]
-    c_tf = FeedbackController.from_params(feedback, dt).transfer_function(joint)
+    c_tf = make_controller(feedback, dt).transfer_function(joint)
     c = np.asarray(c_tf(z), dtype=np.complex128).reshape(z.shape)
     ctrl = ct.ss(c_tf)
     ac, bc, cc, dc = (np.asarray(v, dtype=float) for v in (ctrl.A, ctrl.B, ctrl.C, ctrl.D))
@@ -793,6 +803,7 @@ __all__ = [
     "beta_curves",
     "default_frequencies",
     "loop_response",
+    "lti_loop",
     "make_loop",
     "robust_q",
     "setting_beta",

@@ -31,10 +31,12 @@ load encoder's quantization is not amplified by ``P̂lu^-1`` and cancelled again
 open-loop integration. Both filters start at rest (the joint does; ``q`` is taken relative
 to its initial value).
 
-Numerics: the closed-loop poles are the eigenvalues of the discrete loop's state matrix
-(not the roots of the characteristic polynomial, whose poles near ``z = 1`` lose digits);
-zeros are the model's own (ZOH) and C's denominator roots; the gain is matched at one
-frequency against the zero-pole form of eq. 15; the filters run as second-order sections.
+Numerics: the closed-loop poles are the roots of ``1 + C P̂mu``'s numerator (simple and
+away from ``z = 1``, so the polynomial keeps their digits; tested against the zero-pole
+evaluation to 1e-9); zeros are the models' own and C's denominator roots, with coinciding
+pole-zero pairs cancelled exactly; the gain is matched at one frequency against the
+zero-pole form of eq. 15; the filters run as second-order sections. Any discrete nominal
+models and any LTI controller work (the physical ones, or transfer functions).
 """
 
 from __future__ import annotations
@@ -45,13 +47,14 @@ import control as ct
 import numpy as np
 from scipy import signal
 
-from .controller import FeedbackController
-from .models import joint_models, state_space, zpk_response
-from .params import FeedbackParams, ModelParams
+from .inversion import _cancel
+from .models import DiscreteModel, JointModels, zpk_response
 from .types import ComplexArray, FloatArray
 
 #: A frequency clear of every pole and zero, as a fraction of the sample rate.
 _MATCH_FRACTION = 0.237
+#: Relative distance below which a pole of P̂u and one of P̂mu are the same mode.
+_SHARED_POLE_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -138,46 +141,61 @@ class FollowingFilters:
 
 
 def following_filters(
-    model: ModelParams, feedback: FeedbackParams, dt: float, output: str, joint: int = 0
+    models: JointModels, c_tf: ct.TransferFunction, output: str
 ) -> FollowingFilters:
     """Build ``P̂u Ŝp`` and ``Ŝp`` for one joint.
 
     Parameters
     ----------
-    model
-        The nominal model (the learner's).
-    feedback
-        The motor-side controller C.
-    dt
-        Sample time [s].
+    models
+        The joint's discrete nominal models (the learner's).
+    c_tf
+        The discrete feedback controller C(z) of the joint.
     output
         ``"L"`` (``P̂u = P̂lu``, load angle) or ``"M"`` (``P̂u = P̂mu``, motor angle).
-    joint
-        Joint index.
     """
-    c_tf = FeedbackController.from_params(feedback, dt).transfer_function(joint)
-    plant = ct.c2d(state_space(model, joint), dt, method="zoh")
-    a, b = np.asarray(plant.A), np.asarray(plant.B)[:, :1]
-    c_m = np.asarray(plant.C)[:1]
-    ctrl = ct.ss(c_tf)
-    ac, bc, cc, dc = (np.asarray(m) for m in (ctrl.A, ctrl.B, ctrl.C, ctrl.D))
-    # u = w + C (0 - qm): the loop of Fig. 1 with a torque w at the plant's input
-    a_cl = np.block([[a - b @ dc @ c_m, b @ cc], [-bc @ c_m, ac]])
-    poles = np.asarray(np.linalg.eigvals(a_cl), dtype=np.complex128)
-
-    models = joint_models(model, dt, joint)
+    dt = models.pmu.dt
     pu = models.plu if output == "L" else models.pmu
-    c_den = np.roots(np.asarray(c_tf.den[0][0], dtype=float)).astype(np.complex128)
+    c_num = np.asarray(c_tf.num[0][0], dtype=float)
+    c_den = np.asarray(c_tf.den[0][0], dtype=float)
+    p_num, p_den = _polynomials(models.pmu)
+    # the closed loop's poles: roots of 1 + C P̂mu's numerator, all simple and away from
+    # z = 1 (the loop is stable), so the polynomial keeps their digits
+    char = np.polyadd(np.polymul(c_den, p_den), np.polymul(c_num, p_num))
+    poles = np.roots(char).astype(np.complex128)
     f0 = _MATCH_FRACTION / dt
     f = np.array([f0])
     z = np.exp(2j * np.pi * f * dt)
     c0 = complex(np.asarray(c_tf(z)).ravel()[0])
     s0 = 1.0 / (1.0 + c0 * complex(models.pmu.frequency_response(f)[0]))
     pu0 = complex(pu.frequency_response(f)[0])
+    extra = len(p_den) - 1 - len(models.pmu.poles)  # poles at z = 0 of P̂mu's form
+    den_pmu = np.concatenate([models.pmu.poles, np.zeros(extra, complex)])
+    c_roots = np.roots(c_den).astype(np.complex128)
+    s_zeros = np.concatenate([den_pmu, c_roots])
+    # P̂u Ŝp = P̂u den_C den_P̂mu / char: P̂u's poles cancel against den_P̂mu's roots where
+    # the two share them (the physical models do: both are the joint's modes, computed
+    # separately, to ~1e-8 at the double pole z = 1), so that no pole on the unit circle
+    # is left to a floating-point cancellation
+    rest_num, rest_den = _cancel(den_pmu, pu.poles, tol=_SHARED_POLE_TOL)
+    plant_zeros = np.concatenate([pu.zeros, c_roots, rest_num])
+    plant_poles = np.concatenate([poles, rest_den])
     return FollowingFilters(
-        plant=_causal(np.concatenate([pu.zeros, c_den]), poles, pu0 * s0, f0, dt),
-        sensitivity=_causal(np.concatenate([models.pmu.poles, c_den]), poles, s0, f0, dt),
+        plant=_causal(plant_zeros, plant_poles, pu0 * s0, f0, dt),
+        sensitivity=_causal(s_zeros, poles, s0, f0, dt),
     )
+
+
+def _polynomials(model: DiscreteModel) -> tuple[FloatArray, FloatArray]:
+    """Numerator and denominator of ``model`` in positive powers of z."""
+    num = model.gain * np.real(np.poly(model.zeros)) if len(model.zeros) else np.array([model.gain])
+    den = np.real(np.poly(model.poles))
+    extra = len(model.poles) - len(model.zeros) - model.delay  # z^extra in the numerator
+    if extra > 0:
+        num = np.concatenate([num, np.zeros(extra)])
+    elif extra < 0:
+        den = np.concatenate([den, np.zeros(-extra)])
+    return np.asarray(num, dtype=float), np.asarray(den, dtype=float)
 
 
 __all__ = ["CausalFilter", "FollowingFilters", "following_filters"]

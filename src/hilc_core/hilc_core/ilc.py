@@ -38,20 +38,22 @@ Numerical choices (each addresses a pitfall of SCENARIO.md):
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .config import ConfigError, param
+from .controller import make_controller
 from .following import FollowingFilters, following_filters
-from .inversion import RationalFilter, inverse_of
-from .models import joint_models
+from .inversion import RationalFilter, apply_rows, inverse_of
+from .models import JointModels, nominal_models
 from .monitor import MonitorEvent, growing
 from .params import CommonParams, ModelParams
 from .qfilter import ZeroPhaseLowPass, check_rolloff, design_q
-from .trajectory import desired_load
+from .trajectory import desired_trajectory, prepare_reference, reference_array
 from .types import FloatArray
 
 Variant = Literal["L", "M"]
@@ -146,7 +148,9 @@ class ILCParams:
     )
     gain_scope: str = param(
         "trial",
-        "hybrid gains from the norm over all joints (trial, as eq. 32) or per joint (joint)",
+        "hybrid gains from the norm over all joints (trial, as eq. 32's sum over outputs: "
+        "the joints couple, each joint's gains depend on every joint's error) or per joint "
+        "(joint: each joint learns as it would alone)",
         choices=("trial", "joint"),
     )
     gain_rule: str = param(
@@ -304,13 +308,19 @@ class Learner:
         An explicit hybrid gain rule, or None for the configured one (:attr:`rule`).
     gain_scope
         ``"trial"`` (one gain from all joints) or ``"joint"``.
+    lead_in
+        Samples at rest prepended to the user's trajectory (the user's ``t = 0`` is this
+        sample of the trial; :func:`hilc_core.trajectory.prepare_reference`).
     following
         The filters of the drift-free model-following error per joint
         (:mod:`hilc_core.following`), or None without torque ILC.
     monitor, monitor_window, monitor_growth
         The divergence monitor's configuration (:class:`ILCParams`).
     design_inputs
-        What :attr:`design` is computed from, or None.
+        What :attr:`design` is computed from (the declared uncertainty is a box on the
+        physical parameters), or None (a nominal model given as transfer functions).
+    gain_mode, gain_floor
+        ``ILCParams.gain_rule`` and ``gain_floor`` (:attr:`rule`).
     """
 
     setting: Setting
@@ -332,6 +342,8 @@ class Learner:
     monitor_window: int = 3
     monitor_growth: float = 1.3
     design_inputs: tuple[CommonParams, ILCParams, ModelParams] | None = None
+    gain_mode: str = "paper"
+    gain_floor: float = 0.5
 
     @property
     def design(self) -> RobustDesign | None:
@@ -349,15 +361,13 @@ class Learner:
         """The hybrid gain rule in force: the explicit one, else the configured one."""
         if self.gain_rule is not None:
             return self.gain_rule
-        assert self.design_inputs is not None
-        ilc = self.design_inputs[1]
+        if self.gain_mode == "fixed":
+            return fixed_gains(self.gain_floor)
         design = self.design
-        if ilc.gain_rule == "fixed":
-            return fixed_gains(ilc.gain_floor)
-        if ilc.gain_rule == "paper" or design is None or not design.floor_active:
+        if self.gain_mode == "paper" or design is None or not design.floor_active:
             return paper_gains
-        if ilc.gain_rule == "floored":
-            return floored_gains(ilc.gain_floor)
+        if self.gain_mode == "floored":
+            return floored_gains(self.gain_floor)
         if design.gamma_r_best is None:
             return paper_gains
         return floored_gains(min(1.0, 2.0 * (1.0 - design.gamma_r_best)))
@@ -371,6 +381,8 @@ class Learner:
             return None
         return design_q(min(design.q_r_robust_hz, design.q_r_hz), self.qr.order, self.dt)
 
+    lead_in: int = 0
+
     @property
     def n_joints(self) -> int:
         """Number of joints."""
@@ -383,12 +395,7 @@ class Learner:
 
 
 def _rows(filters: tuple[RationalFilter, ...], x: FloatArray, before: str = "hold") -> FloatArray:
-    return np.stack(
-        [
-            f.apply(row, "hold" if before == "hold" else "zero")
-            for f, row in zip(filters, x, strict=True)
-        ]
-    )
+    return apply_rows(filters, x, "hold" if before == "hold" else "zero")
 
 
 def make_learner(
@@ -396,6 +403,12 @@ def make_learner(
     ilc: ILCParams,
     model: ModelParams | None = None,
     gain_rule: GainRule | None = None,
+    *,
+    models: Sequence[JointModels] | None = None,
+    reference: ArrayLike | None = None,
+    q: ZeroPhaseLowPass | None = None,
+    pre_actuation: str | None = None,
+    rolloff: str = "error",
 ) -> Learner:
     """Precompute the learner for a configuration.
 
@@ -409,33 +422,67 @@ def make_learner(
         Nominal model to use instead of ``common.model`` (e.g. one 15 % off).
     gain_rule
         A hybrid gain rule to use instead of ``ilc.gain_rule``'s.
+    models
+        The discrete nominal P̂mu, P̂lu per joint, e.g. from transfer functions
+        (:meth:`~hilc_core.models.JointModels.from_lti`), instead of the physical ones.
+    reference
+        The desired load trajectory [rad] at the sample times, ``(n_joints, n)`` or
+        ``(n,)``, instead of the configured one (the planner, or ``trajectory.csv_path``);
+        its length sets the trial's.
+    q
+        The Q filter (:func:`~hilc_core.qfilter.zero_phase` or
+        :func:`~hilc_core.qfilter.design_q`) instead of ``ilc.q_cutoff_hz``/``q_order``.
+    pre_actuation
+        ``"refuse"`` or ``"lead_in"`` for a trajectory that does not start at rest
+        (:func:`~hilc_core.trajectory.prepare_reference`); default
+        ``common.trajectory.pre_actuation``.
+    rolloff
+        What a Q that does not roll off faster than the inverses grow does
+        (:func:`~hilc_core.qfilter.check_rolloff`): ``"error"``, ``"warn"`` or ``"off"``.
 
     Raises
     ------
     ConfigError
-        If the Q filter does not roll off faster than the inverted models grow.
+        If the Q filter does not roll off faster than the inverted models grow (with
+        ``rolloff="error"``), or the trajectory is invalid or needs pre-actuation that is
+        refused.
     """
     setting = parse_setting(ilc.setting)
-    model = common.model if model is None else model
-    dt, n = common.dt, common.n_samples
-    n_ext = n + ilc.extension
-    models = [joint_models(model, dt, j) for j in range(common.n_joints)]
-    q = design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
+    dt = common.dt
+    given_models = models is not None
+    if models is None:
+        models = nominal_models(common, model)
+    if len(models) != common.n_joints:
+        raise ConfigError(f"models: expected {common.n_joints} (one per joint), got {len(models)}")
+    if q is None:
+        q = design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
     qr, qu = q, q
-    if ilc.q_design == "robust":
-        design = _robust_design(common, ilc, model)
+    design_model = _physical_model(common, model, given_models)
+    if ilc.q_design == "robust" and design_model is not None:
+        design = _robust_design(common, ilc, design_model)
         if design is not None:
             qr = design_q(design.q_r_hz, ilc.q_order, dt)
             qu = design_q(design.q_u_hz, ilc.q_order, dt)
     freqs = np.linspace(0.5, 0.5 / dt, 2000)
     for m in models:
         for inverted, what in ((m.plu, "P̂lu^-1"), (m.pmu, "P̂mu^-1")):
-            check_rolloff(q, 1.0 / np.abs(inverted.frequency_response(freqs)), freqs, what)
+            g = 1.0 / np.abs(inverted.frequency_response(freqs))
+            check_rolloff(q, g, freqs, what, rolloff)
+
+    f1 = tuple(RationalFilter.of_model(m.pmu) * inverse_of(m.plu) for m in models)
+    raw = desired_trajectory(common) if reference is None else reference
+    prepared = prepare_reference(
+        reference_array(raw, common.n_joints),
+        f1,
+        q,
+        common.trajectory.pre_actuation if pre_actuation is None else pre_actuation,
+    )
+    n = prepared.q_ld.shape[1]
+    n_ext = n + ilc.extension
+    q_ld = _extend(prepared.q_ld, n_ext)
+    q_md = _rows(f1, q_ld)
 
     pmu_inv = tuple(inverse_of(m.pmu) for m in models)
-    f1 = tuple(RationalFilter.of_model(m.pmu) * inverse_of(m.plu) for m in models)
-    q_ld = _extend(desired_load(common.trajectory, dt, common.n_joints), n_ext)
-    q_md = _rows(f1, q_ld)
 
     lr = None
     if setting.reference == "L":
@@ -449,9 +496,10 @@ def make_learner(
         chosen = [m.plu if setting.torque == "L" else m.pmu for m in models]
         pu = tuple(RationalFilter.of_model(c) for c in chosen)
         pu_inv = tuple(inverse_of(c) for c in chosen)
+        controller = make_controller(common.feedback, dt, common.n_joints)
         following = tuple(
-            following_filters(model, common.feedback, dt, setting.torque, j)
-            for j in range(common.n_joints)
+            following_filters(m, controller.transfer_function(j), setting.torque)
+            for j, m in enumerate(models)
         )
 
     k_ramp = round(ilc.start_ramp / dt)
@@ -474,12 +522,27 @@ def make_learner(
         window=window,
         gain_rule=gain_rule,
         gain_scope=ilc.gain_scope,
+        lead_in=prepared.lead_in,
         following=following,
         monitor=ilc.monitor,
         monitor_window=ilc.monitor_window,
         monitor_growth=ilc.monitor_growth,
-        design_inputs=(common, ilc, model),
+        design_inputs=None if design_model is None else (common, ilc, design_model),
+        gain_mode=ilc.gain_rule,
+        gain_floor=ilc.gain_floor,
     )
+
+
+def _physical_model(
+    common: CommonParams, model: ModelParams | None, given_models: bool
+) -> ModelParams | None:
+    """The learner's nominal model as physical parameters, or None if it is given otherwise
+    (transfer functions): the declared uncertainty is a box on the physical parameters."""
+    if given_models:
+        return None
+    if model is not None:
+        return model
+    return None if common.model_lti.given else common.model
 
 
 def _robust_design(common: CommonParams, ilc: ILCParams, model: ModelParams) -> RobustDesign | None:

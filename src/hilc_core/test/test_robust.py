@@ -26,7 +26,7 @@ from hilc_core.ilc import (
     make_learner,
     update,
 )
-from hilc_core.models import perturbed, sign_corners
+from hilc_core.models import joint_models, perturbed, sign_corners
 from hilc_core.monitor import MonitorEvent, growing
 from hilc_core.params import CommonParams
 from hilc_core.runner import LinearPlant, run_trial
@@ -42,10 +42,12 @@ LOWER = {"jm": 1.0, "jl": 1.0, "kj": -1.0, "dj": -1.0, "dm": 1.0, "dl": 1.0}
 @pytest.mark.parametrize("variant", ["L", "M"])
 def test_following_filters_are_pu_times_the_nominal_sensitivity(variant: str) -> None:
     """P̂u Ŝp and Ŝp (eq. 15) against the zero-pole evaluation of convergence: the
-    filters' poles are eigenvalues, their gains matched at one frequency, so agreement
-    to 1e-9 everywhere checks roots, gain and delay together."""
+    filters' poles are the characteristic polynomial's roots, shared modes cancelled,
+    gains matched at one frequency, so agreement to 1e-9 from 0.01 Hz to Nyquist checks
+    roots, cancellation, gain and delay together."""
     f = np.geomspace(0.01, 499.0, 400)
-    ff = following_filters(COMMON.model, COMMON.feedback, DT, variant)
+    c_tf = FeedbackController.from_params(COMMON.feedback, DT).transfer_function()
+    ff = following_filters(joint_models(COMMON.model, DT), c_tf, variant)
     lr = loop_response(COMMON.model, COMMON.feedback, DT, f)
     pu = lr.plu if variant == "L" else lr.pmu
     np.testing.assert_allclose(ff.plant.frequency_response(f), pu * lr.sensitivity, rtol=1e-9)

@@ -1,8 +1,10 @@
 """The ``controller`` node: the motor-side feedback controller C of Fig. 1 on the node graph.
 
-A thin adapter around :class:`hilc_core.controller.FeedbackController`: for every motor
-encoder sample k it commands ``u_k = limit(C(qmd_bar[k] - q_m[k]) + tau_ff[k])`` with the
-arrays of the trial in use, exactly as :func:`hilc_core.runner.run_trial` does offline.
+A thin adapter around the :class:`hilc_core.controller.Controller` that ``feedback``
+describes (:func:`hilc_core.controller.make_controller`: the paper's cascade or any
+discrete LTI C): for every motor encoder sample k it commands
+``u_k = limit(C(qmd_bar[k] - q_m[k]) + tau_ff[k])`` with the arrays of the trial in use,
+exactly as :func:`hilc_core.runner.run_trial` does offline.
 
 It subscribes to ``joint_sim/motor_encoder`` and ``learner/next_trial`` only: the load
 encoder is for the learner, never for real-time feedback. Arrays never change mid-trial:
@@ -32,6 +34,10 @@ effort controller would. The per-sample topics are taken and published in serial
 form (:mod:`hilc_ros.protocol.cdr`, checked against rclpy at start, ordinary messages
 otherwise): rclpy's conversion of a message costs more than the control law. A watchdog
 commands zero torque once when no encoder sample has arrived for ``watchdog_timeout``.
+
+Strangers (docs/SECURITY.md): with a ``run_token`` it takes arrays only from its run's
+learner (their label ends with ``run=<token>``; others are counted as rejected and never
+held) and signs every command with the token, which joint_sim and the recorder check.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from hilc_core.controller import FeedbackController
+from hilc_core.controller import Controller, make_controller
 from hilc_core.ilc import Feedforward
 from hilc_core.types import FloatArray
 from rclpy.duration import Duration
@@ -144,8 +150,10 @@ class ControllerNode(HilcNode):
         self.motor_names = names.side_names(c.joint_names, names.MOTOR_SIDE)
         self.period_ns = dt_ns(c.dt)
         self.realtime = self.params.mode == "realtime"
-        self.controller = FeedbackController.from_params(c.feedback, c.dt)
+        # the cascade of the paper or any LTI C (feedback.form), the object run offline too
+        self.controller: Controller = make_controller(c.feedback, c.dt, c.n_joints)
         self._limit = self.controller.limit
+        self._limited_warned = False
 
         # Arrays: the active ones as (n_samples, n_joints) rows so that sample k is one
         # contiguous row (same values as column k of the learner's arrays).
@@ -238,7 +246,7 @@ class ControllerNode(HilcNode):
     def _on_next_trial(self, msg: Any) -> None:
         """Validate a trial's arrays and hold them pending until the next trial start."""
         try:
-            ff = unpack_feedforward(msg, self.n_joints, self.n_samples)
+            ff = unpack_feedforward(msg, self.n_joints, self.n_samples, self.token)
         except MessageError as exc:
             self.counters.rejected_next_trial += 1
             kept = "none" if self._active_ff is None else f"trial {self._active_ff.trial_id}"
@@ -327,6 +335,14 @@ class ControllerNode(HilcNode):
                 f"a trial starts without new arrays: trial {self._active_ff.trial_id}'s are "
                 "used again"
             )
+        if self.counters.torque_limited and not self._limited_warned:
+            # once, between trials: the hot path only counts
+            self._limited_warned = True
+            self.log.warning(
+                f"the torque limit {self._limit.tolist()} N m clipped commands in "
+                f"{self.counters.torque_limited} sample(s) so far (counted in diagnostics as "
+                "torque_limited); the learner learns from the applied torque"
+            )
         self.controller.reset()
         self.counters.trials_started += 1
         self._watchdog_in_trial = False
@@ -382,7 +398,7 @@ class ControllerNode(HilcNode):
         if self._torque_pub is None:
             return
         ff = self._active_ff
-        label = command_label_of(sample, None if ff is None else ff.trial_id)
+        label = self.token.sign(command_label_of(sample, None if ff is None else ff.trial_id))
         if self.serialized:
             self._torque_pub.publish(cdr.serialize_float64_multiarray(label, torque.tolist()))
         else:

@@ -2,24 +2,39 @@
 
 * :mod:`.processes`: the nodes as child processes (found through the ament index);
 * :mod:`.driver`: :class:`Orchestrator`, the rclpy node that drives the trial protocol;
-* :mod:`.run`: :func:`run_trials` and the ``run_trials`` command line.
+* :mod:`.run`: :func:`run_trials` and the ``run_trials`` command line;
+* :mod:`.hosts`: runs across hosts (nodes this run did not start, attached by namespace).
 """
 
 from .driver import DEFAULT_TIMEOUT_S, Orchestrator
+from .hosts import ROBOT_NODES, WORKSTATION_NODES, check_attached, node_command
 from .processes import NodeProcess, RunError, find_executable, stop_processes
-from .run import MODES, RunSummary, TrialReport, effective_config, main, run_trials
+from .run import (
+    MODES,
+    RunSummary,
+    TrialReport,
+    effective_config,
+    main,
+    run_trials,
+    write_params,
+)
 
 __all__ = [
     "DEFAULT_TIMEOUT_S",
     "MODES",
+    "ROBOT_NODES",
+    "WORKSTATION_NODES",
     "NodeProcess",
     "Orchestrator",
     "RunError",
     "RunSummary",
     "TrialReport",
+    "check_attached",
     "effective_config",
     "find_executable",
     "main",
+    "node_command",
     "run_trials",
     "stop_processes",
+    "write_params",
 ]

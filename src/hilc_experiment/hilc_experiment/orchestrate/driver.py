@@ -11,7 +11,9 @@ For each trial i:
    ``learner/next_trial`` of trial i + 1.
 
 Every wait checks that the node processes are alive (a node that died is reported at
-once, by name, with the end of its log) and has a timeout.
+once, by name, with the end of its log) and has a timeout. Nodes the orchestrator did not
+start (``attached``: running on another host, :mod:`.hosts`) are driven the same way;
+one that leaves the graph after it was seen is reported at once too.
 """
 
 from __future__ import annotations
@@ -42,6 +44,9 @@ RETRY_PERIOD_S = 0.05
 SETTLE_S = 1.0
 #: The lifecycle state a node must reach before a trial (lifecycle_msgs/State).
 ACTIVE = "active"
+#: Period of the graph look-up that notices an attached node leaving [s]: a look-up
+#: walks every participant's endpoints, too much for every spin.
+GRAPH_CHECK_PERIOD_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -73,12 +78,15 @@ class Orchestrator:
     timeout_s
         Longest wait for any one step [s].
     nodes
-        The nodes to start.
+        The nodes of the graph.
     n_samples
         Samples of a trial; if given, a trial the simulator ends early is an error at once.
     namespace
         The graph's namespace (``/`` or e.g. ``/rig1``): the nodes are started in it and the
         driver talks to them there.
+    attached
+        The nodes of ``nodes`` that are not started here: they already run (on another
+        host, or started by hand) in ``namespace`` with the run's parameter file.
     """
 
     def __init__(
@@ -88,7 +96,13 @@ class Orchestrator:
         nodes: Sequence[str] = names.NODES,
         n_samples: int | None = None,
         namespace: str = "/",
+        attached: Sequence[str] = (),
     ) -> None:
+        unknown = sorted(set(attached) - set(nodes))
+        if unknown:
+            raise RunError(
+                f"attached nodes: expected some of {', '.join(nodes)}, got {', '.join(unknown)}"
+            )
         self.run_dir = run_dir
         self.params_file = run_dir / "params.yaml"
         self.logs = run_dir / "logs"
@@ -101,12 +115,20 @@ class Orchestrator:
         env["ROS_LOG_DIR"] = str(self.logs / "ros")
         self.env = env
         self._ros_args = [] if namespace in ("", "/") else ["-r", f"__ns:={namespace}"]
+        #: Every node of the graph, started here or attached.
+        self.nodes = tuple(nodes)
+        #: The nodes this orchestrator did not start.
+        self.attached = tuple(n for n in nodes if n in attached)
         self.processes = {
             name: NodeProcess(
                 name, self.params_file, self.logs / f"{name}.log", env, self._ros_args
             )
             for name in nodes
+            if name not in attached
         }
+        #: Attached nodes seen in the graph; the time of the last look-up [monotonic s].
+        self._seen: set[str] = set()
+        self._graph_checked = 0.0
         #: Processes replaced by :meth:`restart`, with the exit code they were stopped with.
         self.replaced: list[tuple[NodeProcess, int]] = []
         self.next_trial_id: int | None = None
@@ -172,7 +194,7 @@ class Orchestrator:
             s: node.create_client(Trigger, s)
             for s in (names.RESET, names.START_TRIAL, names.RECORD_START)
         }
-        states = {n: node.create_client(GetState, f"{n}/get_state") for n in self.processes}
+        states = {n: node.create_client(GetState, f"{n}/get_state") for n in self.nodes}
         self._handles = _RosHandles(
             rclpy, context, node, executor, clients, states, Trigger, GetState, Float64MultiArray
         )
@@ -210,11 +232,24 @@ class Orchestrator:
 
     # -- waiting
     def check_nodes(self, doing: str) -> None:
-        """Raise RunError if a node process has exited."""
+        """Raise RunError if a node process has exited or an attached node left the graph."""
         for p in self.processes.values():
             code = p.poll()
             if code is not None:
                 raise RunError(f"while {doing}: {p.describe_exit(code)}")
+        now = time.monotonic()
+        if not self.attached or now - self._graph_checked < GRAPH_CHECK_PERIOD_S:
+            return
+        self._graph_checked = now
+        ns = self.namespace if self.namespace not in ("", "/") else "/"
+        present = {n for n, space in self.ros.node.get_node_names_and_namespaces() if space == ns}
+        gone = sorted(self._seen - present)
+        if gone:
+            raise RunError(
+                f"while {doing}: {', '.join(gone)} (not started by this run) left the graph "
+                f"in namespace {ns}: see the logs of the host that runs it"
+            )
+        self._seen |= present & set(self.attached)
 
     def spin_until(
         self, done: Callable[[], bool], doing: str, timeout_s: float | None = None, log: str = ""
@@ -257,6 +292,10 @@ class Orchestrator:
         self.spin_until(future.done, doing, log=log)
         return future.result()
 
+    def request(self, client: Any, request: Any, doing: str, log: str = "") -> Any:
+        """Call a service once (waiting for it, watching the nodes); its response."""
+        return self._result(client, request, doing, log)
+
     def call(self, service: str) -> str:
         """Call a std_srvs/Trigger service of the graph until it accepts; its message.
 
@@ -285,8 +324,8 @@ class Orchestrator:
         return str(response.current_state.label)
 
     def wait_active(self) -> None:
-        """Wait until every node process reports the lifecycle state ``active``."""
-        for name in self.processes:
+        """Wait until every node reports the lifecycle state ``active``."""
+        for name in self.nodes:
 
             def active(name: str = name) -> bool:
                 return self.lifecycle_state(name) == ACTIVE
@@ -332,7 +371,7 @@ class Orchestrator:
         if not self._settled:
             self.wait_active()
         self.wait_for_next_trial(trial_id)
-        if names.CONTROLLER in self.processes:
+        if names.CONTROLLER in self.nodes:
             self.spin_until(
                 lambda: self.armed_trial == trial_id,
                 f"waiting for the controller to hold the arrays of trial {trial_id} "
@@ -373,11 +412,14 @@ class Orchestrator:
         def recorded() -> bool:
             ended = self.trial_done[done_before:]
             if self.n_samples is not None and ended and ended[0] < self.n_samples:
-                sim = self.processes[names.JOINT_SIM]
-                tail = sim.log_tail(4).replace("\n", "\n    ")
+                sim = self.processes.get(names.JOINT_SIM)
+                where = "its host's log (attached)"
+                if sim is not None:
+                    tail = sim.log_tail(4).replace("\n", "\n    ")
+                    where = f"{sim.log_path}:\n    {tail}"
                 raise RunError(
                     f"joint_sim ended trial {trial_id} after {ended[0]} of {self.n_samples} "
-                    f"samples; see {sim.log_path}:\n    {tail}"
+                    f"samples; see {where}"
                 )
             return len(self.recorded) > before
 
@@ -407,9 +449,13 @@ class Orchestrator:
     def restart(self, name: str, sig: int = signal.SIGKILL) -> int:
         """Stop node ``name`` with ``sig`` and start it again; its old exit code.
 
+        Only a node this orchestrator started can be restarted (RunError otherwise).
+
         After restarting the learner, waits until the new process has published the
         arrays of the awaited trial (it loaded the persisted state).
         """
+        if name not in self.processes:
+            raise RunError(f"cannot restart {name}: this run did not start it (attached)")
         old = self.processes[name]
         old.send(sig)
         code = old.wait(self.timeout_s)
@@ -436,6 +482,7 @@ def write_summary(path: Path, data: Mapping[str, Any]) -> None:
 
 __all__ = [
     "DEFAULT_TIMEOUT_S",
+    "GRAPH_CHECK_PERIOD_S",
     "RETRY_PERIOD_S",
     "SETTLE_S",
     "Orchestrator",

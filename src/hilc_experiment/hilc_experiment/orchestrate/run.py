@@ -14,6 +14,10 @@ A run directory holds::
     learner/         the learner's persisted state and metrics.jsonl (its state_dir)
     logs/            <node>.log: stdout and stderr of each node; ros/: rcl's log files
     metrics.json     the per-trial metrics as a list, plus setting, config, wall time
+
+Across hosts (:mod:`.hosts`, docs/DEPLOYMENT.md), ``--write-params`` writes
+``params.yaml`` for the nodes another host starts, and ``--attach NAMESPACE`` drives the
+nodes already running there, starting only those named by ``--start``.
 """
 
 from __future__ import annotations
@@ -198,8 +202,12 @@ def _summary_json(
     }
 
 
-def _prepare_run_dir(run_dir: Path) -> None:
-    for sub, what in (("learner/state.json", "a learner state"), ("bags", "bags")):
+def _prepare_run_dir(run_dir: Path, attached: Sequence[str] = ()) -> None:
+    # An attached learner started with this run's file has written its state already.
+    checks = [("bags", "bags")]
+    if names.LEARNER not in attached:
+        checks.append(("learner/state.json", "a learner state"))
+    for sub, what in checks:
         path = run_dir / sub
         if path.exists() and (path.is_file() or any(path.iterdir())):
             raise ConfigError(
@@ -220,6 +228,7 @@ def run_trials(
     timeout_s: float = DEFAULT_TIMEOUT_S,
     after_trial: Callable[[int, Orchestrator], None] | None = None,
     namespace: str = "/",
+    start: Sequence[str] | None = None,
 ) -> RunSummary:
     """Run trial 0 and ``iterations`` learning iterations through the node graph.
 
@@ -246,6 +255,12 @@ def run_trials(
         restart a node between trials).
     namespace
         The graph's namespace (``/``, or e.g. ``/rig1`` for one of several rigs).
+    start
+        The nodes this run starts (default: all four). The others are *attached*: they
+        already run in ``namespace``, on this host or another, started with this run's
+        ``params.yaml`` (:func:`write_params`); their parameters are checked before trial 0
+        (:func:`hilc_experiment.orchestrate.hosts.check_attached`) and they are left
+        running at the end.
 
     Returns
     -------
@@ -257,19 +272,21 @@ def run_trials(
     ConfigError
         If the configuration, setting or mode is invalid, or ``run_dir`` holds a run.
     RunError
-        If a node died or exited non-zero, a call was refused or a step timed out. The
-        nodes are stopped first and ``run_dir/metrics.json`` records the trials done.
+        If a node died or exited non-zero, an attached node left the graph or runs with
+        other parameters, a call was refused or a step timed out. The nodes are stopped
+        first and ``run_dir/metrics.json`` records the trials done.
     """
+    from .hosts import check_attached
+
     config = Path(config).resolve()
     run_dir = Path(run_dir).resolve()
     if iterations < 0:
         raise ConfigError(f"iterations: expected an integer >= 0, got {iterations}")
     key = parse_setting(setting).key
-    _prepare_run_dir(run_dir)
+    attached = () if start is None else tuple(n for n in names.NODES if n not in start)
+    _prepare_run_dir(run_dir, attached)
     run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
-    params_file = run_config.write(
-        run_dir / "params.yaml", f"effective parameters of this run (from {config})"
-    )
+    params_file = _write_params_file(run_config, run_dir, config)
     metrics_jsonl = run_dir / "learner" / DEFAULT_METRICS_FILE
     summary_path = run_dir / "metrics.json"
     trials: list[TrialReport] = []
@@ -277,15 +294,25 @@ def run_trials(
     error: str | None = None
     exit_codes: dict[str, int] = {}
     orchestrator = Orchestrator(
-        run_dir, timeout_s, n_samples=run_config.common.n_samples, namespace=namespace
+        run_dir,
+        timeout_s,
+        n_samples=run_config.common.n_samples,
+        namespace=namespace,
+        attached=attached,
     )
     try:
         with orchestrator:
+            if attached:
+                orchestrator.wait_active()
+                check_attached(orchestrator, run_config)
             for i in range(iterations + 1):
                 bag = orchestrator.run_trial(i)
                 found = [m for m in read_metrics(metrics_jsonl) if m.trial_id == i]
                 if not found:
-                    raise RunError(f"the learner published trial {i + 1} but no metrics of {i}")
+                    where = f" in {metrics_jsonl}" if names.LEARNER in attached else ""
+                    raise RunError(
+                        f"the learner published trial {i + 1} but no metrics of {i}{where}"
+                    )
                 report = TrialReport(
                     i, found[-1], time.monotonic() - orchestrator.trial_started, bag
                 )
@@ -334,6 +361,38 @@ def run_trials(
     )
 
 
+def _write_params_file(run_config: HilcConfig, run_dir: Path, config: Path) -> Path:
+    return run_config.write(
+        run_dir / "params.yaml", f"effective parameters of this run (from {config})"
+    )
+
+
+def write_params(
+    config: Path,
+    setting: str,
+    run_dir: Path,
+    mode: str = "lockstep",
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Path:
+    """Write ``run_dir/params.yaml``, the file every node of a run starts with, and stop.
+
+    For nodes another host starts (``run_trials --attach``): the same file
+    :func:`run_trials` writes for the same arguments, which it then checks the attached
+    nodes against. Creates ``run_dir``.
+
+    Raises
+    ------
+    ConfigError
+        If the configuration, setting or mode is invalid.
+    """
+    config = Path(config).resolve()
+    run_dir = Path(run_dir).resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    key = parse_setting(setting).key
+    run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
+    return _write_params_file(run_config, run_dir, config)
+
+
 def _priority_overrides(priority: int) -> dict[str, Mapping[str, Any]]:
     """The ``realtime.priority`` of the two nodes on the 1 kHz path (none if 0)."""
     if not priority:
@@ -353,7 +412,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             "The run directory receives params.yaml, bags/, learner/ (state, metrics.jsonl),\n"
             "logs/<node>.log and metrics.json.\n\n"
             "example:\n  run_trials --config config/hilc.yaml --setting refilc_l+trqilc_l "
-            "--iterations 10 --run-dir runs/demo"
+            "--iterations 10 --run-dir runs/demo\n\n"
+            "across hosts (docs/DEPLOYMENT.md):\n"
+            "  run_trials --run-dir runs/demo --write-params   # then start the robot's nodes\n"
+            "  run_trials --run-dir runs/demo --attach /rig1 --start recorder,learner"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -377,11 +439,49 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--namespace", default="/", help="the graph's namespace, e.g. /rig1 (default /)"
     )
     parser.add_argument(
+        "--attach",
+        metavar="NAMESPACE",
+        default=None,
+        help="drive the graph already running in NAMESPACE (e.g. on another host), starting "
+        "only the nodes of --start; the running nodes must use this run's params.yaml",
+    )
+    parser.add_argument(
+        "--start",
+        default="",
+        metavar="NODES",
+        help="with --attach: the nodes to start here, comma-separated (e.g. recorder,learner)",
+    )
+    parser.add_argument(
+        "--write-params",
+        action="store_true",
+        help="write RUN_DIR/params.yaml (what each host's nodes start with), print the nodes' "
+        "command lines and exit",
+    )
+    parser.add_argument(
         "--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="longest wait for a step [s]"
     )
     args = parser.parse_args(argv)
     configure_ros_network()
     try:
+        if args.start and args.attach is None:
+            raise ConfigError("--start: only with --attach NAMESPACE (else every node starts)")
+        namespace = args.namespace if args.attach is None else args.attach
+        if args.write_params:
+            from .hosts import node_command
+
+            path = write_params(
+                args.config or default_config_path(),
+                args.setting,
+                args.run_dir,
+                mode=args.mode,
+                overrides=_priority_overrides(args.rt_priority),
+            )
+            print(path)
+            for name in names.NODES:
+                print(" ".join(node_command(name, path, namespace)))
+            return 0
+        from .hosts import parse_nodes
+
         summary = run_trials(
             args.config or default_config_path(),
             args.setting,
@@ -391,7 +491,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             overrides=_priority_overrides(args.rt_priority),
             progress=lambda report: print(report, flush=True),
             timeout_s=args.timeout,
-            namespace=args.namespace,
+            namespace=namespace,
+            start=None if args.attach is None else parse_nodes(args.start),
         )
     except ConfigError as exc:
         print(f"run_trials: invalid configuration: {exc}", file=sys.stderr)

@@ -366,9 +366,14 @@ class ParameterFile:
         return copy.deepcopy(self._sections.get(name, {}))
 
     def node(self, name: str) -> dict[str, Any]:
-        """The ``ros__parameters`` a node named ``name`` receives (``/**`` first, as rcl)."""
+        """The ``ros__parameters`` a node named ``name`` receives (``/**`` first, as rcl).
+
+        A section may name the node in every namespace (``/**/<name>``, rcl's wildcard:
+        the form a file for nodes started in a namespace needs, since rcl matches a plain
+        ``<name>`` only to the node in the root namespace).
+        """
         merged: dict[str, Any] = {}
-        for key in ("/**", name, "/" + name):
+        for key in ("/**", "/**/" + name, name, "/" + name):
             if key in self._sections:
                 _merge(merged, self._sections[key])
         return merged

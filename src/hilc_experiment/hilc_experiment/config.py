@@ -156,12 +156,13 @@ class HilcConfig:
         unknown = [
             s
             for s in file.sections
-            if s.lstrip("/") not in (*names.NODES, EXPERIMENT, IDENTIFICATION, "**")
+            if s.removeprefix("/**/").lstrip("/")
+            not in (*names.NODES, EXPERIMENT, IDENTIFICATION, "**")
         ]
         if unknown:
             raise ConfigError(
                 f"{file.source}: unknown section {unknown[0]!r} (expected /**, "
-                f"{', '.join(names.NODES)}, {EXPERIMENT} or {IDENTIFICATION})"
+                f"{', '.join(names.NODES)} (or /**/<node>), {EXPERIMENT} or {IDENTIFICATION})"
             )
         common, sim = file.node_config(names.JOINT_SIM, SimParams)
         _, controller = file.node_config(names.CONTROLLER, ControllerParams)
@@ -184,8 +185,22 @@ class HilcConfig:
         return HilcConfig.of(self.file.updated(changes))
 
     def write(self, path: str | Path, header: str = "") -> Path:
-        """Write the parameter file (``header`` as comments at the top)."""
-        return self.file.write(path, header)
+        """Write the parameter file the nodes start with (``header`` as comments at the top).
+
+        Each node's section is written as ``/**/<node>``, after ``/**``: rcl gives a plain
+        ``<node>`` section only to the node in the root namespace, and the nodes of a rig
+        started in a namespace (``__ns:=/rig1``) must get theirs too.
+        """
+        data = {"/**": {"ros__parameters": self.file.section("/**")}}
+        for node in names.NODES:
+            # the node's own sections merged as rcl would, without the /** part
+            keys = (f"/**/{node}", node, f"/{node}")
+            own = {k: {"ros__parameters": self.file.section(k)} for k in keys}
+            data[f"/**/{node}"] = {"ros__parameters": ParameterFile(own).node(node)}
+        for section in self.file.sections:
+            if section.removeprefix("/**/").lstrip("/") not in (*names.NODES, "**"):
+                data[section] = {"ros__parameters": self.file.section(section)}
+        return ParameterFile(data, self.file.source).write(path, header)
 
 
 __all__ = [

@@ -6,7 +6,8 @@ domain of its own, so that parallel sessions on one machine do not cross-talk.
 The test support code (``test/support``) is reached only through these fixtures:
 
 * ``support``: the support package (real test nodes and node processes, parameter files
-  with a short trial, faulty bags, simulator scenarios);
+  with a short trial, faulty bags, simulator scenarios, a packet sniffer, hosts as
+  network namespaces);
 * ``short_config``: a parameter file with a short trial, in the test's directory;
 * ``ros_context``: a private rclpy context for a module's test nodes;
 * ``shared_run``: the one uninterrupted lockstep run of the session.
@@ -52,7 +53,8 @@ def support() -> ModuleType:
     ``running_node``, ``diagnostics_values``, timeouts), ``support.configs``
     (``short_config``), ``support.graph`` (``graph_config``, ``learner_config``, ``Probe``,
     ``metrics_values``), ``support.bags`` (faulty bags, snapshots), ``support.sim``
-    (simulator configurations, a closed-loop scenario)."""
+    (simulator configurations, a closed-loop scenario), ``support.sniff`` (``Sniffer``,
+    the RTPS leak criteria), ``support.netns`` (``Lab``: hosts as network namespaces)."""
     return support_package
 
 

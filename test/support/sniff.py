@@ -228,12 +228,23 @@ class Sniffer:
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
+        self.count_drops()
+        self.close()
+
+    def count_drops(self) -> dict[str, int]:
+        """Add the frames the kernel dropped since the last count to :attr:`drops`.
+
+        The kernel resets its counters when they are read, hence the sum.
+        """
         for sock in self._sockets:
+            if sock.fileno() < 0:
+                continue
             _packets, dropped = struct.unpack(
                 "II", sock.getsockopt(SOL_PACKET, PACKET_STATISTICS, 8)
             )
-            self.drops[self._names[sock]] = dropped
-        self.close()
+            name = self._names[sock]
+            self.drops[name] = self.drops.get(name, 0) + dropped
+        return dict(self.drops)
 
     def close(self) -> None:
         """Close the sockets."""

@@ -132,8 +132,9 @@ def _ros_run(
     timeout: float,
     say: Callable[[str], None],
     mode: str = "lockstep",
+    attach: str | None = None,
 ) -> list[Path]:
-    from .orchestrate import run_trials
+    from .orchestrate import WORKSTATION_NODES, run_trials
 
     run_dir.mkdir(parents=True, exist_ok=True)
     path = config.write(run_dir / "case.yaml", "the configuration of this case and setting")
@@ -145,6 +146,8 @@ def _ros_run(
         mode=mode,
         progress=lambda line: say(f"    {line}"),
         timeout_s=timeout,
+        namespace=attach or "/",
+        start=None if attach is None else WORKSTATION_NODES,
     )
     bags = sorted((run_dir / "bags").glob("trial_*"))
     if len(bags) != iterations + 1:
@@ -225,6 +228,7 @@ def run_experiment(
     workers: int = 2,
     mode: str = "lockstep",
     rt_priority: int = 0,
+    attach: str | None = None,
 ) -> dict[str, Any]:
     """Run the experiment and write the report; returns results.json's content.
 
@@ -246,6 +250,10 @@ def run_experiment(
         ``lockstep`` or ``realtime``.
     rt_priority
         Real time: SCHED_FIFO priority of joint_sim and the controller (0: ordinary).
+    attach
+        The namespace of a robot whose joint_sim and controller already run (on another
+        host, docs/DEPLOYMENT.md); every run starts only the recorder and the learner and
+        drives them (``run_trials --attach``). None: every run starts all four nodes.
 
     Raises
     ------
@@ -264,6 +272,13 @@ def run_experiment(
             }
         )
     common, sim, exp = loaded.common, loaded.sim, loaded.experiment
+    if attach is not None and exp.identified:
+        # Its 20 s trial needs joint_sim and the controller started with its own file.
+        raise ConfigError(
+            "--attach: the identification trial cannot use the robot's running nodes; set "
+            "experiment.identified: false (or run identify with the robot's nodes started "
+            "from its parameter file first)"
+        )
     iterations = exp.iterations if iterations is None else iterations
     ilc_base = loaded.learner.ilc
     floor = Floor(2 * np.pi / sim.encoders.load_counts_per_rev[0])
@@ -317,6 +332,7 @@ def run_experiment(
                 exp.trial_timeout * (iterations + 1),
                 say,
                 mode,
+                attach,
             )
             metrics, series = analyse_trials(_read_bags(bags, common), common, ilc, case.nominal)
             case_data["settings"][setting] = {
@@ -429,6 +445,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="realtime: SCHED_FIFO priority 1-99 of joint_sim and the controller (0: "
         "ordinary scheduling; needs the privilege, else a warning)",
     )
+    parser.add_argument(
+        "--attach",
+        metavar="NAMESPACE",
+        default=None,
+        help="drive the joint_sim and controller already running in NAMESPACE (e.g. on the "
+        "robot's computer, started with run_trials --write-params' file); start only the "
+        "recorder and the learner here (docs/DEPLOYMENT.md)",
+    )
     args = parser.parse_args(argv)
     configure_ros_network()
     try:
@@ -442,6 +466,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             workers=args.workers,
             mode=args.mode,
             rt_priority=args.rt_priority,
+            attach=args.attach,
         )
     except ConfigError as exc:
         print(f"experiment: invalid configuration: {exc}", file=sys.stderr)

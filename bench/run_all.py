@@ -36,6 +36,9 @@ Sections (``--only`` selects some):
     itself, ``joint_sim``, ``controller``, ``recorder``, ``learner``, ...),
     ``processes`` (program -> how many were seen), ``wait4_max_rss_kib`` (cross-check:
     the largest maxrss of the tree).
+6. ``multihost``: ``bench_multihost.run()``, lockstep trials of the whole graph with the
+   robot's and the workstation's nodes in two network namespaces (root only; else
+   ``skipped``) against all of them in one, in the same run; keys in its docstring.
 """
 
 from __future__ import annotations
@@ -57,7 +60,7 @@ from hilc_ros.protocol.network import TEST_DOMAIN_IDS, configure_ros_network, se
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA = "hilc.bench/1"
-SECTIONS = ("learner", "simulator", "ros_lockstep", "realtime", "main_job")
+SECTIONS = ("learner", "simulator", "ros_lockstep", "realtime", "main_job", "multihost")
 #: Repeats of the learner update (it takes milliseconds).
 LEARNER_REPEATS = 20
 #: CPU busy fraction under which the machine counts as idle before a section.
@@ -176,6 +179,10 @@ def _section(name: str, quick: bool, keep: Path | None) -> dict[str, Any]:
         import bench_realtime
 
         return bench_realtime.run(quick, say, keep)
+    if name == "multihost":
+        import bench_multihost
+
+        return bench_multihost.run(quick, say, keep)
     import bench_mainjob
 
     return bench_mainjob.run(quick, say, keep)
@@ -253,9 +260,18 @@ def goals(sections: dict[str, Any]) -> list[dict[str, Any]]:
             ">=",
         ),
     ]
+    rows.append(
+        (
+            "lockstep rate, two hosts / one host",
+            "multihost",
+            lambda s: s["two_hosts_fraction"],
+            0.90,
+            ">=",
+        )
+    )
     out = []
     for label, section, value_of, limit, comparison in rows:
-        if section not in sections:
+        if section not in sections or "skipped" in sections[section]:
             continue
         value = float(value_of(sections[section]))
         met = value <= limit if comparison == "<=" else value >= limit
@@ -422,6 +438,15 @@ def table(results: dict[str, Any]) -> str:
             rows.append(
                 (f"  peak RSS {name} [MiB] ({count} process(es))", kib / 1024, None, None, "")
             )
+    if "multihost" in s and "skipped" not in s["multihost"]:
+        mh = s["multihost"]["layouts"]
+        base = mh["one_host"]["samples_per_s"]
+        for layout, label in (
+            ("two_hosts", "lockstep rate, two hosts / one host"),
+            ("split_loop", "lockstep rate, control loop across hosts / one host"),
+        ):
+            rate = mh[layout]["samples_per_s"]
+            rows.append((f"{label} [samples/s]", rate, base, rate / base, mark(label)))
     head = f"{'figure':56s} {'hilc':>10s} {'baseline':>10s} {'ratio':>8s}  goal"
     lines = [head, "-" * len(head)]
     for label, value, base, ratio, g in rows:

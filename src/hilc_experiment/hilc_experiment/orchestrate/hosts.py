@@ -110,7 +110,8 @@ def node_parameters(orchestrator: Orchestrator, name: str, specs: Sequence[str])
     finally:
         node.destroy_client(client)
     if response is None or len(response.values) != len(specs):
-        raise RunError(f"{name}/get_parameters: expected {len(specs)} values, got none")
+        got = 0 if response is None else len(response.values)
+        raise RunError(f"{name}/get_parameters: expected {len(specs)} values, got {got}")
     return {
         spec: _python(value)
         for spec, value in zip(specs, response.values, strict=True)

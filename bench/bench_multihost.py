@@ -72,13 +72,17 @@ def orchestrate_role(args: argparse.Namespace) -> int:
     configure_ros_network()
     from hilc_experiment.config import HilcConfig
     from hilc_experiment.orchestrate import Orchestrator, check_attached, effective_config
+    from hilc_experiment.orchestrate.hosts import written_token
     from hilc_ros.protocol.qos import topic_profile
     from std_msgs.msg import UInt32
 
     run_dir = Path(args.run_dir)
     start = tuple(n for n in args.start.split(",") if n)
     attached = tuple(n for n in names.NODES if n not in start)
-    config = effective_config(HilcConfig.load(args.config), SETTING, run_dir)
+    token = written_token(run_dir)
+    config = effective_config(HilcConfig.load(args.config), SETTING, run_dir).updated(
+        {"/**": {"run_token": token}}
+    )
     for sub in ("bags", "learner", "logs"):
         (run_dir / sub).mkdir(parents=True, exist_ok=True)
     started: list[float] = []
@@ -92,7 +96,11 @@ def orchestrate_role(args: argparse.Namespace) -> int:
             return message
 
     orchestrator = Timed(
-        run_dir, STEP_TIMEOUT_S, n_samples=config.common.n_samples, attached=attached
+        run_dir,
+        STEP_TIMEOUT_S,
+        n_samples=config.common.n_samples,
+        attached=attached,
+        token=token,
     )
     trials = []
     with orchestrator:

@@ -234,6 +234,7 @@ def test_attached_node_with_other_parameters_is_refused(
     """
     from hilc_experiment.config import HilcConfig
     from hilc_experiment.orchestrate import Orchestrator, RunError, check_attached, write_params
+    from hilc_experiment.orchestrate.hosts import written_token
 
     config = support.graph.graph_config(tmp_path / "config")
     params = write_params(config, support.graph.SETTING, tmp_path / "run")
@@ -245,7 +246,12 @@ def test_attached_node_with_other_parameters_is_refused(
     log = tmp_path / "joint_sim.log"
     with support.ros.running_node("joint_sim", other, log, args=["-r", f"__ns:={ns}"]):
         orchestrator = Orchestrator(
-            tmp_path / "run", 30.0, nodes=("joint_sim",), namespace=ns, attached=("joint_sim",)
+            tmp_path / "run",
+            30.0,
+            nodes=("joint_sim",),
+            namespace=ns,
+            attached=("joint_sim",),
+            token=written_token(tmp_path / "run"),
         )
         with orchestrator:
             assert orchestrator.processes == {}  # nothing started
@@ -255,7 +261,9 @@ def test_attached_node_with_other_parameters_is_refused(
     message = str(refused.value)
     assert "joint_sim.seed = 3, expected 7" in message, message
     assert "joint_sim.mode = 'realtime', expected 'lockstep'" in message, message
-    assert "joint_sim.lockstep_subscribers" not in message, message  # equal: not named
+    # equal, so not named: the token (both from the run's file), the matching count
+    assert "run_token" not in message, message
+    assert "joint_sim.lockstep_subscribers" not in message, message
 
 
 @pytest.mark.slow

@@ -2,11 +2,11 @@
 
 * :mod:`.processes`: the nodes as child processes (found through the ament index);
 * :mod:`.driver`: :class:`Orchestrator`, the rclpy node that drives the trial protocol;
-* :mod:`.run`: :func:`run_trials` and the ``run_trials`` command line;
+* :mod:`.run`: :func:`run_trials`, :func:`resume_run` and the ``run_trials`` command line;
 * :mod:`.hosts`: runs across hosts (nodes this run did not start, attached by namespace).
 """
 
-from .driver import DEFAULT_TIMEOUT_S, Orchestrator
+from .driver import DEFAULT_TIMEOUT_S, Orchestrator, write_summary
 from .hosts import ROBOT_NODES, WORKSTATION_NODES, check_attached, node_command
 from .processes import NodeProcess, RunError, find_executable, stop_processes
 from .run import (
@@ -15,7 +15,9 @@ from .run import (
     TrialReport,
     effective_config,
     main,
+    resume_run,
     run_trials,
+    set_aside,
     write_params,
 )
 
@@ -34,7 +36,10 @@ __all__ = [
     "find_executable",
     "main",
     "node_command",
+    "resume_run",
     "run_trials",
+    "set_aside",
     "stop_processes",
     "write_params",
+    "write_summary",
 ]

@@ -5,7 +5,8 @@ For each trial i:
 1. wait until every node is *active* (its lifecycle state, ``<node>/get_state``), the
    learner has published ``learner/next_trial`` for trial i and the controller holds
    those arrays (``controller/armed_trial``);
-2. ``joint_sim/reset``, ``recorder/start``, ``joint_sim/start_trial`` (a refusal of what a
+2. ``joint_sim/reset``, ``recorder/start``, the permit of trial i
+   (``orchestrator/trial_permit``, latched), ``joint_sim/start_trial`` (a refusal of what a
    node cannot do *yet* is retried until the timeout);
 3. wait for ``recorder/trial_recorded`` (the bag of trial i), then for the learner's
    ``learner/next_trial`` of trial i + 1.
@@ -14,6 +15,11 @@ Every wait checks that the node processes are alive (a node that died is reporte
 once, by name, with the end of its log) and has a timeout. Nodes the orchestrator did not
 start (``attached``: running on another host, :mod:`.hosts`) are driven the same way;
 one that leaves the graph after it was seen is reported at once too.
+
+Strangers (docs/SECURITY.md): each orchestrator draws a run token and gives it to its nodes
+(``-p run_token:=...``); it takes only its own learner's arrays (signed with the token,
+of the run's size) and only bag paths under its run directory; a stranger's message is
+counted in :attr:`Orchestrator.strangers` and otherwise ignored.
 """
 
 from __future__ import annotations
@@ -27,7 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hilc_ros.protocol import MessageError, configure_ros_network, feedforward_trial_id, names
+from hilc_ros.protocol import MessageError, configure_ros_network, labels, names
+from hilc_ros.protocol.messages import unpack_feedforward
 from hilc_ros.protocol.qos import topic_profile
 
 from .processes import NodeProcess, RunError, stop_processes
@@ -42,6 +49,10 @@ RETRY_PERIOD_S = 0.05
 #: before a reader was matched is lost to it (joint_sim and the recorder also refuse to
 #: start until their own endpoints are matched; this covers the writers they cannot see).
 SETTLE_S = 1.0
+#: What the recorder logs when a bag cannot be written (hilc_ros.recorder.node).
+RECORDER_FAILED = "cannot record trial"
+#: Refusals that waiting cannot cure: the call fails at once.
+NOT_RETRIED = ("the disk is full",)
 #: The lifecycle state a node must reach before a trial (lifecycle_msgs/State).
 ACTIVE = "active"
 #: Period of the graph look-up that notices an attached node leaving [s]: a look-up
@@ -62,6 +73,8 @@ class _RosHandles:
     trigger: Any
     get_state: Any
     next_trial_type: Any
+    permit: Any
+    string_type: Any
 
 
 class Orchestrator:
@@ -87,6 +100,9 @@ class Orchestrator:
     attached
         The nodes of ``nodes`` that are not started here: they already run (on another
         host, or started by hand) in ``namespace`` with the run's parameter file.
+    token
+        The run's token (``run_token``; default: a new one). Attached nodes were started
+        with it in the run's parameter file (:func:`hilc_experiment.orchestrate.write_params`).
     """
 
     def __init__(
@@ -97,6 +113,7 @@ class Orchestrator:
         n_samples: int | None = None,
         namespace: str = "/",
         attached: Sequence[str] = (),
+        token: str | None = None,
     ) -> None:
         unknown = sorted(set(attached) - set(nodes))
         if unknown:
@@ -114,7 +131,11 @@ class Orchestrator:
         env["PYTHONUNBUFFERED"] = "1"
         env["ROS_LOG_DIR"] = str(self.logs / "ros")
         self.env = env
+        #: The run's token: every node of this orchestrator gets it, and acts only on what
+        #: carries it.
+        self.token = labels.RunToken.new() if token is None else labels.RunToken(token)
         self._ros_args = [] if namespace in ("", "/") else ["-r", f"__ns:={namespace}"]
+        self._ros_args += ["-p", f"run_token:={self.token.token}"]
         #: Every node of the graph, started here or attached.
         self.nodes = tuple(nodes)
         #: The nodes this orchestrator did not start.
@@ -138,6 +159,8 @@ class Orchestrator:
         self.n_samples = n_samples
         #: The sample counts of every joint_sim/trial_done received.
         self.trial_done: list[int] = []
+        #: What strangers sent that this orchestrator refused: one line each.
+        self.strangers: list[str] = []
         self._settled = False
         #: When the last trial was started (the nodes ready, before the reset) [monotonic s].
         self.trial_started = time.monotonic()
@@ -195,8 +218,21 @@ class Orchestrator:
             for s in (names.RESET, names.START_TRIAL, names.RECORD_START)
         }
         states = {n: node.create_client(GetState, f"{n}/get_state") for n in self.nodes}
+        permit = node.create_publisher(
+            String, names.TRIAL_PERMIT, topic_profile(names.TRIAL_PERMIT)
+        )
         self._handles = _RosHandles(
-            rclpy, context, node, executor, clients, states, Trigger, GetState, Float64MultiArray
+            rclpy,
+            context,
+            node,
+            executor,
+            clients,
+            states,
+            Trigger,
+            GetState,
+            Float64MultiArray,
+            permit,
+            String,
         )
 
     def close(self) -> dict[str, tuple[int, str]]:
@@ -217,12 +253,36 @@ class Orchestrator:
         return self._handles
 
     # -- callbacks
+    def next_trial_of(self, msg: Any) -> int | None:
+        """The trial of a ``learner/next_trial`` message of this run's learner, or None.
+
+        Its layout, sizes (the run's samples per trial), values and token are checked as
+        the controller checks them: a stranger's or a malformed message is recorded in
+        :attr:`strangers` and never taken for the learner's.
+        """
+        try:
+            return unpack_feedforward(msg, None, self.n_samples, self.token).trial_id
+        except MessageError as exc:
+            self.strangers.append(f"{names.NEXT_TRIAL}: {exc}")
+            return None
+
     def _on_next(self, msg: Any) -> None:
-        with contextlib.suppress(MessageError):
-            self.next_trial_id = feedforward_trial_id(msg)
+        trial = self.next_trial_of(msg)
+        if trial is not None:
+            self.next_trial_id = trial
 
     def _on_recorded(self, msg: Any) -> None:
-        self.recorded.append(msg.data)
+        text = str(msg.data)
+        try:
+            inside = Path(text).resolve().is_relative_to(self.run_dir.resolve())
+        except (OSError, ValueError):
+            inside = False
+        if not inside:
+            self.strangers.append(
+                f"{names.TRIAL_RECORDED}: expected a bag under {self.run_dir}, got {text[:200]!r}"
+            )
+            return
+        self.recorded.append(text)
 
     def _on_trial_done(self, msg: Any) -> None:
         self.trial_done.append(int(msg.data))
@@ -312,6 +372,8 @@ class Orchestrator:
             if response is not None and response.success:
                 return str(response.message)
             why = "no response" if response is None else response.message
+            if any(cause in why for cause in NOT_RETRIED):
+                raise RunError(f"{service} refused: {why}")
             if time.monotonic() > deadline:
                 raise RunError(f"{service} refused for {self.timeout_s:g} s; last: {why}")
             self.spin_for(RETRY_PERIOD_S, f"retrying {service} ({why})")
@@ -350,8 +412,9 @@ class Orchestrator:
         seen: list[int] = []
 
         def on_message(msg: Any) -> None:
-            with contextlib.suppress(MessageError):
-                seen.append(feedforward_trial_id(msg))
+            trial = self.next_trial_of(msg)
+            if trial is not None:
+                seen.append(trial)
 
         node = self.ros.node
         sub = node.create_subscription(
@@ -399,6 +462,8 @@ class Orchestrator:
         done_before = len(self.trial_done)
         learner = self.processes.get(names.LEARNER)
         offset = 0 if learner is None else learner.log_size()
+        recorder = self.processes.get(names.RECORDER)
+        recorder_offset = 0 if recorder is None else recorder.log_size()
         self.call(names.RESET)
         recording = self.call(names.RECORD_START)
         # The recorder names the trial it records (that of the arrays it holds): another
@@ -407,6 +472,9 @@ class Orchestrator:
             raise RunError(
                 f"{names.RECORD_START}: expected to record trial {trial_id}: {recording}"
             )
+        # Permitted only now, with the plant at rest and the bag open: a start_trial that
+        # came from elsewhere between here and the call below starts this same trial.
+        self.permit(trial_id)
         self.call(names.START_TRIAL)
 
         def recorded() -> bool:
@@ -423,7 +491,17 @@ class Orchestrator:
                 )
             return len(self.recorded) > before
 
-        self.spin_until(recorded, f"waiting for the bag of trial {trial_id}", log="recorder")
+        def recorded_or_failed() -> bool:
+            if recorder is not None:
+                # hilc_ros.recorder.node logs this when the bag cannot be written.
+                line = recorder.find_in_log(RECORDER_FAILED, recorder_offset)
+                if line is not None:
+                    raise RunError(f"the recorder could not record trial {trial_id}: {line}")
+            return recorded()
+
+        self.spin_until(
+            recorded_or_failed, f"waiting for the bag of trial {trial_id}", log="recorder"
+        )
         bag = self.recorded[-1]
         if learner is None:
             if await_next:
@@ -445,6 +523,12 @@ class Orchestrator:
             done, f"waiting for the learner's arrays of trial {trial_id + 1}", log="learner"
         )
         return bag
+
+    def permit(self, trial_id: int) -> None:
+        """Permit trial ``trial_id``: joint_sim may start it, once
+        (``orchestrator/trial_permit``, latched, signed with the run's token)."""
+        text = self.token.sign(labels.label(labels.TRIAL, trial_id))
+        self.ros.permit.publish(self.ros.string_type(data=text))
 
     def restart(self, name: str, sig: int = signal.SIGKILL) -> int:
         """Stop node ``name`` with ``sig`` and start it again; its old exit code.
@@ -472,12 +556,29 @@ class Orchestrator:
 
 
 def write_summary(path: Path, data: Mapping[str, Any]) -> None:
-    """Write a JSON summary atomically (a reader never sees half a file)."""
+    """Write a JSON summary atomically (a reader never sees half a file).
+
+    Raises
+    ------
+    RunError
+        If it cannot be written (a full disk): the old file stays, no temporary file is
+        left.
+    """
+    import errno
     import json
 
     tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    try:
+        with tmp.open("w") as f:
+            f.write(json.dumps(data, indent=2) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        why = "the disk is full" if exc.errno == errno.ENOSPC else exc.strerror or str(exc)
+        raise RunError(f"cannot write {path}: {why}") from None
 
 
 __all__ = [

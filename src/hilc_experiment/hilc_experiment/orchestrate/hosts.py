@@ -8,7 +8,9 @@ trial protocol and timeouts as the nodes it starts. Each host's nodes start with
 parameter file (``run_trials --write-params`` writes it and prints their command lines);
 before the first trial the orchestrator reads every attached node's parameters over ROS
 and refuses to run if they are not the run's, because a run's results depend on every
-node's configuration and nothing else would notice a node started with another file.
+node's configuration and nothing else would notice a node started with another file. The
+file carries the run's token (``run_token``, docs/SECURITY.md), which the attached run
+takes from it: the nodes act only on commands, arrays and permits signed with it.
 
 The recorder and the learner write the bags and the learner's state and metrics where the
 parameter file says; the orchestrator reads the metrics there, so they run on its host.
@@ -36,6 +38,8 @@ WORKSTATION_NODES: tuple[str, ...] = (names.RECORDER, names.LEARNER)
 #: learner's (the plant's dynamics are joint_sim's own section), so one robot serves every
 #: case of an experiment.
 LEARNER_ONLY_COMMON = ("model",)
+#: The framework parameter that carries the run's token (docs/SECURITY.md).
+RUN_TOKEN = "run_token"
 
 
 def parse_nodes(text: str) -> tuple[str, ...]:
@@ -160,10 +164,16 @@ def check_attached(orchestrator: Orchestrator, config: HilcConfig) -> None:
     for name in orchestrator.attached:
         _, _, cls = _expected(config, name)
         specs = [s.name for s in parameter_specs(CommonParams) + parameter_specs(cls)]
+        running = node_parameters(orchestrator, name, [*specs, RUN_TOKEN])
+        token = running.pop(RUN_TOKEN, "")
+        diff = []
+        if token != orchestrator.token.token:
+            # It would ignore this run's arrays and permits: the run could not start.
+            diff.append(f"{RUN_TOKEN} = {token!r}, expected this run's (from its params.yaml)")
         try:
-            diff = parameter_differences(config, name, node_parameters(orchestrator, name, specs))
+            diff += parameter_differences(config, name, running)
         except ConfigError as exc:
-            diff = [f"invalid: {exc}"]
+            diff.append(f"invalid: {exc}")
         if diff:
             shown = "; ".join(diff[:6]) + (f"; and {len(diff) - 6} more" if len(diff) > 6 else "")
             problems.append(f"{name}: {shown}")
@@ -174,13 +184,36 @@ def check_attached(orchestrator: Orchestrator, config: HilcConfig) -> None:
         )
 
 
+def written_token(run_dir: Path) -> str:
+    """The run token of ``run_dir/params.yaml``, as ``run_trials --write-params`` wrote it.
+
+    Raises
+    ------
+    ConfigError
+        If there is no such file, or it has no token.
+    """
+    path = run_dir / "params.yaml"
+    token = ""
+    if path.is_file():
+        token = str(HilcConfig.load(path).file.section("/**").get("run_token", ""))
+    if not token:
+        raise ConfigError(
+            f"--attach: expected {path} with a run_token, as run_trials --write-params writes "
+            "it (the attached nodes must be started with that file); got "
+            + ("none" if not path.is_file() else "a file without one")
+        )
+    return token
+
+
 __all__ = [
     "LEARNER_ONLY_COMMON",
     "ROBOT_NODES",
+    "RUN_TOKEN",
     "WORKSTATION_NODES",
     "check_attached",
     "node_command",
     "node_parameters",
     "parameter_differences",
     "parse_nodes",
+    "written_token",
 ]

@@ -14,15 +14,28 @@ A run directory holds::
     learner/         the learner's persisted state and metrics.jsonl (its state_dir)
     logs/            <node>.log: stdout and stderr of each node; ros/: rcl's log files
     metrics.json     the per-trial metrics as a list, plus setting, config, wall time
+    set_aside/       bags a resumed run moved out of the way (never deleted)
+
+An interrupted run (a node or run_trials itself killed, a full disk, a timeout) is
+continued with ``run_trials --resume DIR`` (:func:`resume_run`): the learner continues from
+its persisted state, every bag of a trial it has not learned from (a partial bag, or a
+complete one whose update was lost) is moved to ``set_aside/``, and the run goes on from
+the learner's next trial. In lockstep the result is bit-identical to an uninterrupted run
+(without encoder noise: a restarted joint_sim starts its noise sequence again).
 
 Across hosts (:mod:`.hosts`, docs/DEPLOYMENT.md), ``--write-params`` writes
-``params.yaml`` for the nodes another host starts, and ``--attach NAMESPACE`` drives the
-nodes already running there, starting only those named by ``--start``.
+``params.yaml`` (with the run's token) for the nodes another host starts, and
+``--attach NAMESPACE`` drives the nodes already running there, starting only those named
+by ``--start``.
 """
 
 from __future__ import annotations
 
-import argparse
+import contextlib
+import errno
+import json
+import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -33,7 +46,7 @@ from typing import Any
 from hilc_core.config import ConfigError
 from hilc_core.ilc import parse_setting
 from hilc_core.metrics import TrialMetrics
-from hilc_ros.learner.state import DEFAULT_METRICS_FILE, read_metrics
+from hilc_ros.learner.state import DEFAULT_METRICS_FILE, config_hash, load_state, read_metrics
 from hilc_ros.protocol import configure_ros_network, names
 
 from ..config import HilcConfig, default_config_path
@@ -71,7 +84,8 @@ def effective_config(
     -------
     HilcConfig
         Validated. The run's own values win over ``overrides``: the learner's
-        ``ilc.setting``, state_dir and metrics_file, the recorder's output_dir, the mode.
+        ``ilc.setting``, state_dir, bag_dir and metrics_file, the recorder's output_dir, the
+        mode.
 
     Raises
     ------
@@ -89,6 +103,7 @@ def effective_config(
         names.RECORDER: {"output_dir": str(run_dir / "bags")},
         names.LEARNER: {
             "state_dir": str(run_dir / "learner"),
+            "bag_dir": str(run_dir / "bags"),
             "metrics_file": str(run_dir / "learner" / DEFAULT_METRICS_FILE),
             "ilc": {"setting": key},
         },
@@ -188,15 +203,22 @@ def _summary_json(
     trials: Sequence[TrialReport],
     wall_time_s: float,
     error: str | None,
+    namespace: str = "/",
+    resumed: Sequence[int] = (),
+    running: bool = False,
 ) -> dict[str, Any]:
+    complete = error is None and len(trials) == iterations + 1
     return {
+        "status": "running" if running else "complete" if complete else "failed",
         "setting": setting,
         "setting_name": parse_setting(setting).name,
         "config": str(config),
         "mode": mode,
+        "namespace": namespace,
         "iterations": iterations,
-        "complete": error is None and len(trials) == iterations + 1,
+        "complete": complete,
         "error": error,
+        "resumed_at": list(resumed),
         "wall_time_s": wall_time_s,
         "trials": [{**t.metrics.to_dict(), "elapsed_s": t.elapsed_s, "bag": t.bag} for t in trials],
     }
@@ -211,10 +233,65 @@ def _prepare_run_dir(run_dir: Path, attached: Sequence[str] = ()) -> None:
         path = run_dir / sub
         if path.exists() and (path.is_file() or any(path.iterdir())):
             raise ConfigError(
-                f"{run_dir}: already holds {what} ({path}); choose a new run directory"
+                f"{run_dir}: already holds {what} ({path}); choose a new run directory, or "
+                f"continue it with --resume {run_dir}"
             )
     for sub in ("bags", "learner", "logs"):
         (run_dir / sub).mkdir(parents=True, exist_ok=True)
+
+
+def set_aside(run_dir: Path, bag: Path) -> Path:
+    """Move a bag to ``run_dir/set_aside/`` under a name no other takes; the new path."""
+    target_dir = run_dir / "set_aside"
+    target_dir.mkdir(exist_ok=True)
+    n = 0
+    while (target := target_dir / f"{bag.name}.{n}").exists():
+        n += 1
+    try:
+        os.replace(bag, target)
+    except OSError as exc:
+        if exc.errno != errno.EXDEV:
+            raise
+        shutil.move(bag, target)  # bags/ on another file system: copied, then removed
+    return target
+
+
+def _learned_until(run_config: HilcConfig, state_dir: Path) -> int:
+    """The learner's next trial from its persisted state (0 without one)."""
+    ilc = run_config.learner.ilc
+    persisted = load_state(state_dir, config_hash(run_config.common, ilc))
+    return 0 if persisted is None else persisted.state.next_trial_id
+
+
+def _prepare_resume(run_dir: Path, next_trial: int) -> list[Path]:
+    """Set aside every bag of a trial the learner has not learned from; what was moved."""
+    moved = []
+    for bag in sorted((run_dir / "bags").glob("trial_*")):
+        try:
+            trial = int(bag.name.removeprefix("trial_"))
+        except ValueError:
+            continue
+        if trial >= next_trial:
+            moved.append(set_aside(run_dir, bag))
+    for sub in ("bags", "learner", "logs"):
+        (run_dir / sub).mkdir(parents=True, exist_ok=True)
+    return moved
+
+
+def _previous_reports(run_dir: Path, metrics_jsonl: Path, next_trial: int) -> list[TrialReport]:
+    """The trials an interrupted run finished (the learner's metrics), in order."""
+    elapsed: dict[int, float] = {}
+    with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+        for t in json.loads((run_dir / "metrics.json").read_text())["trials"]:
+            elapsed[int(t["trial_id"])] = float(t["elapsed_s"])
+    last = {m.trial_id: m for m in read_metrics(metrics_jsonl)}
+    missing = [i for i in range(next_trial) if i not in last]
+    if missing:
+        raise ConfigError(
+            f"{metrics_jsonl}: no metrics of trial(s) {missing} although the learner's state "
+            f"is at trial {next_trial}; the run directory is not one run_trials wrote"
+        )
+    return [TrialReport(i, last[i], elapsed.get(i, 0.0), last[i].source) for i in range(next_trial)]
 
 
 def run_trials(
@@ -228,6 +305,7 @@ def run_trials(
     timeout_s: float = DEFAULT_TIMEOUT_S,
     after_trial: Callable[[int, Orchestrator], None] | None = None,
     namespace: str = "/",
+    resume: bool = False,
     start: Sequence[str] | None = None,
 ) -> RunSummary:
     """Run trial 0 and ``iterations`` learning iterations through the node graph.
@@ -255,10 +333,14 @@ def run_trials(
         restart a node between trials).
     namespace
         The graph's namespace (``/``, or e.g. ``/rig1`` for one of several rigs).
+    resume
+        Continue the interrupted run in ``run_dir`` (see the module docstring) instead of
+        refusing a directory that holds one; ``config`` must be the one it started with.
     start
         The nodes this run starts (default: all four). The others are *attached*: they
         already run in ``namespace``, on this host or another, started with this run's
-        ``params.yaml`` (:func:`write_params`); their parameters are checked before trial 0
+        ``params.yaml`` as :func:`write_params` wrote it (whose run token this run uses);
+        their parameters are checked before the first trial
         (:func:`hilc_experiment.orchestrate.hosts.check_attached`) and they are left
         running at the end.
 
@@ -276,36 +358,64 @@ def run_trials(
         other parameters, a call was refused or a step timed out. The nodes are stopped
         first and ``run_dir/metrics.json`` records the trials done.
     """
-    from .hosts import check_attached
+    from .hosts import check_attached, written_token
 
     config = Path(config).resolve()
     run_dir = Path(run_dir).resolve()
     if iterations < 0:
         raise ConfigError(f"iterations: expected an integer >= 0, got {iterations}")
     key = parse_setting(setting).key
-    attached = () if start is None else tuple(n for n in names.NODES if n not in start)
-    _prepare_run_dir(run_dir, attached)
+    # Every section is validated before anything is created: a bad file leaves nothing.
     run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
-    params_file = _write_params_file(run_config, run_dir, config)
+    attached = () if start is None else tuple(n for n in names.NODES if n not in start)
+    token = None
+    if attached:
+        token = written_token(run_dir)
+        run_config = run_config.updated({"/**": {"run_token": token}})
     metrics_jsonl = run_dir / "learner" / DEFAULT_METRICS_FILE
     summary_path = run_dir / "metrics.json"
+    first = 0
     trials: list[TrialReport] = []
+    if resume:
+        if not (run_dir / "params.yaml").is_file():
+            raise ConfigError(f"--resume {run_dir}: not a run directory (no params.yaml)")
+        first = _learned_until(run_config, run_dir / "learner")
+        trials = _previous_reports(run_dir, metrics_jsonl, min(first, iterations + 1))
+        _prepare_resume(run_dir, first)
+    else:
+        _prepare_run_dir(run_dir, attached)
+    params_file = run_config.write(
+        run_dir / "params.yaml", f"effective parameters of this run (from {config})"
+    )
     started = time.monotonic()
     error: str | None = None
     exit_codes: dict[str, int] = {}
+    resumed = [first] if resume else []
+
+    def summary(error: str | None, running: bool = False) -> dict[str, Any]:
+        return _summary_json(
+            config, key, mode, iterations, trials, time.monotonic() - started, error,
+            namespace, resumed, running,
+        )  # fmt: skip
+
+    # Written first, so that a run killed before its first trial can be resumed too.
+    write_summary(summary_path, summary(None, running=first <= iterations))
+    if first > iterations:
+        return _run_summary(run_dir, config, params_file, key, mode, iterations, trials, 0.0, {})
     orchestrator = Orchestrator(
         run_dir,
         timeout_s,
         n_samples=run_config.common.n_samples,
         namespace=namespace,
         attached=attached,
+        token=token,
     )
     try:
         with orchestrator:
             if attached:
                 orchestrator.wait_active()
                 check_attached(orchestrator, run_config)
-            for i in range(iterations + 1):
+            for i in range(first, iterations + 1):
                 bag = orchestrator.run_trial(i)
                 found = [m for m in read_metrics(metrics_jsonl) if m.trial_id == i]
                 if not found:
@@ -319,12 +429,7 @@ def run_trials(
                 trials.append(report)
                 if progress is not None:
                     progress(report)
-                write_summary(
-                    summary_path,
-                    _summary_json(
-                        config, key, mode, iterations, trials, time.monotonic() - started, None
-                    ),
-                )
+                write_summary(summary_path, summary(None, running=True))
                 if after_trial is not None:
                     after_trial(i, orchestrator)
             stopped = orchestrator.close()
@@ -341,10 +446,37 @@ def run_trials(
         error = "interrupted" if isinstance(exc, KeyboardInterrupt) else str(exc)
         raise
     finally:
-        write_summary(
-            summary_path,
-            _summary_json(config, key, mode, iterations, trials, time.monotonic() - started, error),
-        )
+        try:
+            write_summary(summary_path, summary(error))
+        except RunError as exc:
+            if error is None:
+                raise
+            # The run's own error is the cause; the summary's is its consequence.
+            print(f"run_trials: {exc}", file=sys.stderr)
+    return _run_summary(
+        run_dir,
+        config,
+        params_file,
+        key,
+        mode,
+        iterations,
+        trials,
+        time.monotonic() - started,
+        exit_codes,
+    )
+
+
+def _run_summary(
+    run_dir: Path,
+    config: Path,
+    params_file: Path,
+    key: str,
+    mode: str,
+    iterations: int,
+    trials: Sequence[TrialReport],
+    wall_time_s: float,
+    exit_codes: dict[str, int],
+) -> RunSummary:
     return RunSummary(
         run_dir=run_dir,
         config=config,
@@ -355,15 +487,57 @@ def run_trials(
         trials=tuple(trials),
         bags=tuple(Path(t.bag) for t in trials),
         state_dir=run_dir / "learner",
-        metrics_file=summary_path,
-        wall_time_s=time.monotonic() - started,
+        metrics_file=run_dir / "metrics.json",
+        wall_time_s=wall_time_s,
         exit_codes=exit_codes,
     )
 
 
-def _write_params_file(run_config: HilcConfig, run_dir: Path, config: Path) -> Path:
-    return run_config.write(
-        run_dir / "params.yaml", f"effective parameters of this run (from {config})"
+def resume_run(
+    run_dir: Path,
+    progress: Callable[[TrialReport], None] | None = None,
+    timeout_s: float = DEFAULT_TIMEOUT_S,
+    iterations: int | None = None,
+) -> RunSummary:
+    """Continue the interrupted run in ``run_dir`` (its ``metrics.json`` says what it was).
+
+    Parameters
+    ----------
+    run_dir
+        The run directory.
+    progress, timeout_s
+        As for :func:`run_trials`.
+    iterations
+        Learning iterations (default: the interrupted run's).
+
+    Raises
+    ------
+    ConfigError
+        If ``run_dir`` is not a run directory, or its learner state cannot be used.
+    RunError
+        As :func:`run_trials`.
+    """
+    run_dir = Path(run_dir).resolve()
+    try:
+        meta = json.loads((run_dir / "metrics.json").read_text())
+        setting, mode = str(meta["setting"]), str(meta["mode"])
+        total = int(meta["iterations"]) if iterations is None else iterations
+        namespace = str(meta.get("namespace", "/"))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(
+            f"--resume {run_dir}: cannot read what the run was from its metrics.json ({exc})"
+        ) from None
+    # The run's effective file: the nodes and the learner's state were made with it.
+    return run_trials(
+        run_dir / "params.yaml",
+        setting,
+        total,
+        run_dir,
+        mode=mode,
+        progress=progress,
+        timeout_s=timeout_s,
+        namespace=namespace,
+        resume=True,
     )
 
 
@@ -376,21 +550,27 @@ def write_params(
 ) -> Path:
     """Write ``run_dir/params.yaml``, the file every node of a run starts with, and stop.
 
-    For nodes another host starts (``run_trials --attach``): the same file
-    :func:`run_trials` writes for the same arguments, which it then checks the attached
-    nodes against. Creates ``run_dir``.
+    For nodes another host starts (``run_trials --attach``): the file :func:`run_trials`
+    writes for the same arguments, with a new run token in ``/**`` (``run_token``) that
+    the attached run then uses, so that the nodes started with the file act on its
+    commands, arrays and permits. Creates ``run_dir``.
 
     Raises
     ------
     ConfigError
         If the configuration, setting or mode is invalid.
     """
+    from hilc_ros.protocol.labels import RunToken
+
     config = Path(config).resolve()
     run_dir = Path(run_dir).resolve()
-    run_dir.mkdir(parents=True, exist_ok=True)
     key = parse_setting(setting).key
     run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
-    return _write_params_file(run_config, run_dir, config)
+    run_config = run_config.updated({"/**": {"run_token": RunToken.new().token}})
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return run_config.write(
+        run_dir / "params.yaml", f"effective parameters of this run (from {config})"
+    )
 
 
 def _priority_overrides(priority: int) -> dict[str, Mapping[str, Any]]:
@@ -402,33 +582,43 @@ def _priority_overrides(priority: int) -> dict[str, Mapping[str, Any]]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``run_trials`` CLI; returns the exit code (2: bad configuration, 1: run failed)."""
-    parser = argparse.ArgumentParser(
-        prog="run_trials",
-        description=(
-            "Run an initial trial and N learning iterations of one ILC setting through the "
-            "hilc node graph (joint_sim, controller, recorder, learner as processes)."
-        ),
-        epilog=(
-            "The run directory receives params.yaml, bags/, learner/ (state, metrics.jsonl),\n"
-            "logs/<node>.log and metrics.json.\n\n"
-            "example:\n  run_trials --config config/hilc.yaml --setting refilc_l+trqilc_l "
-            "--iterations 10 --run-dir runs/demo\n\n"
-            "across hosts (docs/DEPLOYMENT.md):\n"
-            "  run_trials --run-dir runs/demo --write-params   # then start the robot's nodes\n"
-            "  run_trials --run-dir runs/demo --attach /rig1 --start recorder,learner"
-        ),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+    from ..cli import nonnegative_int, positive_float, priority, run_tool, tool_parser
+
+    parser = tool_parser(
+        "run_trials",
+        "Run an initial trial and N learning iterations of one ILC setting through the "
+        "hilc node graph (joint_sim, controller, recorder, learner as processes).",
+        "The run directory receives params.yaml, bags/, learner/ (state, metrics.jsonl),\n"
+        "logs/<node>.log and metrics.json.\n\n"
+        "example:\n  run_trials --config config/hilc.yaml --setting refilc_l+trqilc_l "
+        "--iterations 10 --run-dir runs/demo\n\n"
+        "across hosts (docs/DEPLOYMENT.md):\n"
+        "  run_trials --run-dir runs/demo --write-params   # then start the robot's nodes\n"
+        "  run_trials --run-dir runs/demo --attach /rig1 --start recorder,learner",
     )
     parser.add_argument(
         "--config", type=Path, default=None, help="parameter file (default: the installed one)"
     )
     parser.add_argument("--setting", default="refilc_l+trqilc_l", help="ILC setting")
-    parser.add_argument("--iterations", type=int, default=10, help="learning iterations")
-    parser.add_argument("--run-dir", type=Path, required=True, help="a new run directory")
+    parser.add_argument(
+        "--iterations",
+        type=nonnegative_int,
+        default=None,
+        help="learning iterations (default 10, or the resumed run's)",
+    )
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument("--run-dir", type=Path, help="a new run directory")
+    where.add_argument(
+        "--resume",
+        type=Path,
+        metavar="DIR",
+        help="continue the interrupted run in DIR (its setting, mode and parameters; "
+        "partial bags are moved to DIR/set_aside/ and their trials run again)",
+    )
     parser.add_argument("--mode", choices=MODES, default="lockstep")
     parser.add_argument(
         "--rt-priority",
-        type=int,
+        type=priority,
         default=0,
         metavar="N",
         help="realtime mode: SCHED_FIFO priority 1-99 of joint_sim and the controller "
@@ -443,7 +633,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="NAMESPACE",
         default=None,
         help="drive the graph already running in NAMESPACE (e.g. on another host), starting "
-        "only the nodes of --start; the running nodes must use this run's params.yaml",
+        "only the nodes of --start; the running nodes must use RUN_DIR/params.yaml as "
+        "--write-params wrote it",
     )
     parser.add_argument(
         "--start",
@@ -458,17 +649,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         "command lines and exit",
     )
     parser.add_argument(
-        "--timeout", type=float, default=DEFAULT_TIMEOUT_S, help="longest wait for a step [s]"
+        "--timeout",
+        type=positive_float,
+        default=DEFAULT_TIMEOUT_S,
+        help="longest wait for a step [s]",
     )
     args = parser.parse_args(argv)
     configure_ros_network()
-    try:
+
+    def body() -> int:
+        from .hosts import node_command, parse_nodes
+
         if args.start and args.attach is None:
             raise ConfigError("--start: only with --attach NAMESPACE (else every node starts)")
+        if args.resume is not None and (args.attach is not None or args.write_params):
+            raise ConfigError("--resume: not with --attach or --write-params")
         namespace = args.namespace if args.attach is None else args.attach
         if args.write_params:
-            from .hosts import node_command
-
             path = write_params(
                 args.config or default_config_path(),
                 args.setting,
@@ -480,31 +677,34 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name in names.NODES:
                 print(" ".join(node_command(name, path, namespace)))
             return 0
-        from .hosts import parse_nodes
-
-        summary = run_trials(
-            args.config or default_config_path(),
-            args.setting,
-            args.iterations,
-            args.run_dir,
-            mode=args.mode,
-            overrides=_priority_overrides(args.rt_priority),
-            progress=lambda report: print(report, flush=True),
-            timeout_s=args.timeout,
-            namespace=namespace,
-            start=None if args.attach is None else parse_nodes(args.start),
+        try:
+            if args.resume is not None:
+                summary = resume_run(
+                    args.resume,
+                    progress=lambda report: print(report, flush=True),
+                    timeout_s=args.timeout,
+                    iterations=args.iterations,
+                )
+            else:
+                summary = run_trials(
+                    args.config or default_config_path(),
+                    args.setting,
+                    10 if args.iterations is None else args.iterations,
+                    args.run_dir,
+                    mode=args.mode,
+                    overrides=_priority_overrides(args.rt_priority),
+                    progress=lambda report: print(report, flush=True),
+                    timeout_s=args.timeout,
+                    namespace=namespace,
+                    start=None if args.attach is None else parse_nodes(args.start),
+                )
+        except RunError as exc:
+            where = args.resume or args.run_dir
+            raise RunError(f"{exc}\n(continue with: run_trials --resume {where})") from None
+        print(
+            f"{summary.setting}: {len(summary.trials)} trials in {summary.wall_time_s:.1f} s; "
+            f"results in {summary.run_dir}"
         )
-    except ConfigError as exc:
-        print(f"run_trials: invalid configuration: {exc}", file=sys.stderr)
-        return 2
-    except RunError as exc:
-        print(f"run_trials: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("run_trials: interrupted; nodes stopped", file=sys.stderr)
-        return 130
-    print(
-        f"{summary.setting}: {len(summary.trials)} trials in {summary.wall_time_s:.1f} s; "
-        f"results in {summary.run_dir}"
-    )
-    return 0
+        return 0
+
+    return run_tool("run_trials", body)

@@ -491,9 +491,10 @@ def _save_arguments(
 ) -> None:
     from .orchestrate import write_summary
 
+    loaded = HilcConfig.load(config)  # a bad file must leave no report directory behind
     out.mkdir(parents=True, exist_ok=True)
     copy = out / CONFIG_COPY
-    HilcConfig.load(config).file.write(copy)
+    loaded.file.write(copy)
     write_summary(
         out / ARGUMENTS_FILE,
         {

@@ -166,3 +166,10 @@ learner:
                                        # trial couples the joints: each joint's gains follow
                                        # every joint's error, so a joint does not end as in
                                        # its own one-joint run; joint: each learns as alone
+      gain_rule: theorem1              # paper | theorem1 | floored | fixed (docs/ROBUSTNESS.md)
+      gain_floor: 0.5                  # gamma_u floor of the floored rule, gamma_u of the fixed one
+      uncertainty: 0.15                # declared +- relative uncertainty of the model's dynamic parameters
+      q_design: fixed                  # fixed (q_cutoff_hz) | robust (highest cutoff meeting Theorem 1)
+      monitor: freeze                  # divergence monitor: freeze | fallback (narrow Q_r) | off
+      monitor_window: 3                # trials of rising load RMS ...
+      monitor_growth: 1.3              # ... ending this many times above the best trial's

@@ -49,17 +49,18 @@ Fig. 6.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import control as ct
 import numpy as np
 from numpy.typing import NDArray
-from scipy import optimize
+from scipy import linalg, optimize
 
 from .controller import Controller, make_controller
 from .ilc import ILCParams, Setting, Variant, parse_setting
-from .models import JointModels, joint_models, perturbed, sign_corners
+from .models import JointModels, joint_models, perturbed, sign_corners, state_space
 from .params import DYNAMIC_PARAMETERS, CommonParams, FeedbackParams, ModelParams
 from .qfilter import ZeroPhaseLowPass, design_q
 from .types import ComplexArray, FloatArray
@@ -583,12 +584,220 @@ def uncertainty_analysis(
     return results
 
 
+@dataclass(frozen=True)
+class RobustQ:
+    """A robust Q design: the highest cutoffs for which Theorem 1 holds over a set.
+
+    For ``Q = |Q1|^2`` with Q1 a Butterworth low-pass of fixed order, ``|Q(f)|`` grows with
+    the cutoff at every frequency, so ``sup_w |Q (.)|`` over a set of true plants is
+    monotonic in the cutoff and bisection finds the highest one below 1.
+
+    Attributes
+    ----------
+    magnitude
+        The declared uncertainty: every corner of the box ``1 +- magnitude`` on the dynamic
+        parameters and seeded random points inside it are the true plants.
+    n_plants
+        True plants evaluated.
+    q_r_cutoff_hz, q_u_cutoff_hz
+        The highest cutoff (at most the configured one) for which eq. 20, respectively
+        eq. 27, stays below 1 for every plant [Hz]; None if not even ``f_min_hz`` does
+        (or the stage does not run).
+    beta_r_sup, beta_u_sup
+        ``sup`` over the plants and frequencies of eqs. 20 and 27 with the *configured*
+        cutoff [-], or None for a stage the setting does not run.
+    all_stable
+        Whether every true plant's feedback loop is stable (else nothing holds).
+    gamma_r_best
+        The reference gain of eq. 33 (on :data:`GAMMA_GRID`) that minimizes
+        ``sup |Q_r (1 - gamma_r L_r P_eu,r)|`` over the set with the configured Q_r, or
+        None without reference ILC. A gain below 1 turns ``1 - G`` into
+        ``1 - gamma G``: where ``Re G > 0`` that is inside the unit circle for
+        ``gamma < 2 Re G / |G|^2``, so a model error that breaks eq. 20 at gain 1 (a phase
+        error of G near the loop's lightly damped pair) may not break it at gain 1/2.
+    beta_r_at_gamma
+        That minimum [-].
+    """
+
+    magnitude: float
+    n_plants: int
+    q_r_cutoff_hz: float | None
+    q_u_cutoff_hz: float | None
+    beta_r_sup: float | None
+    beta_u_sup: float | None
+    all_stable: bool
+    gamma_r_best: float | None = None
+    beta_r_at_gamma: float | None = None
+
+    @property
+    def holds_u(self) -> bool:
+        """Whether eq. 27 < 1 holds over the set with the configured Q_u."""
+        return self.all_stable and self.beta_u_sup is not None and self.beta_u_sup < 1.0
+
+    @property
+    def holds_r(self) -> bool:
+        """Whether eq. 20 < 1 holds over the set with the configured Q_r."""
+        return self.all_stable and self.beta_r_sup is not None and self.beta_r_sup < 1.0
+
+
+def _highest_cutoff(
+    weight: FloatArray,
+    freq_hz: FloatArray,
+    order: int,
+    dt: float,
+    f_max: float,
+    f_min: float,
+    tol_hz: float,
+) -> float | None:
+    """Largest cutoff in ``[f_min, f_max]`` with ``max_f |Q_c(f)| weight(f) < 1``."""
+
+    def holds(cutoff: float) -> bool:
+        q = design_q(cutoff, order, dt).frequency_response(freq_hz)
+        return bool(np.max(q * weight) < 1.0)
+
+    if holds(f_max):
+        return f_max
+    if not holds(f_min):
+        return None
+    lo, hi = f_min, f_max
+    while hi - lo > tol_hz:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if holds(mid) else (lo, mid)
+    return lo
+
+
+@functools.lru_cache(maxsize=64)
+def robust_q(
+    common: CommonParams,
+    ilc: ILCParams,
+    magnitude: float,
+    nominal_model: ModelParams | None = None,
+    n_random: int = 0,
+    seed: int = 0,
+    f_min_hz: float = 1.0,
+    tol_hz: float = 0.05,
+    joint: int = 0,
+) -> RobustQ:
+    """The robust Q design over a declared uncertainty set (Theorem 1, eqs. 20 and 27).
+
+    Parameters
+    ----------
+    common
+        Sample time, feedback and (unless ``nominal_model`` is given) the nominal model.
+    ilc
+        The setting (which stages and variants run), the configured cutoff (the upper
+        bound of the search) and Q1's order.
+    magnitude
+        Relative size of the declared uncertainty box.
+    nominal_model
+        The learner's nominal model (default ``common.model``).
+    n_random, seed
+        Random true plants besides the corners (:func:`uncertainty_directions`).
+    f_min_hz
+        Lowest cutoff considered [Hz].
+    tol_hz
+        Bisection tolerance [Hz].
+    joint
+        Joint index.
+
+    Returns
+    -------
+    RobustQ
+        The cutoffs and the sups at the configured cutoff.
+
+    Notes
+    -----
+    Cached (the arguments are frozen): a learner is built per run, the set costs ~64 ZOH
+    discretizations.
+    """
+    setting = parse_setting(ilc.setting)
+    nominal_model = common.model if nominal_model is None else nominal_model
+    dt = common.dt
+    freq = default_frequencies(dt)
+    nominal = _fast_response(nominal_model, common.feedback, dt, freq, joint)
+    weights = uncertainty_directions(n_random, seed)
+    w_r = np.zeros_like(freq)
+    w_u = np.zeros_like(freq)
+    g_r: list[ComplexArray] = []
+    stable = nominal.stable
+    for w in weights:
+        direction = dict(zip(DYNAMIC_PARAMETERS, (float(x) for x in w), strict=True))
+        true = _fast_response(
+            perturbed(nominal_model, magnitude, direction), common.feedback, dt, freq, joint
+        )
+        stable = stable and true.stable
+        if setting.reference is not None:
+            v = setting.reference
+            g = true.pu(v) / nominal.pu(v) * true.sensitivity / nominal.sensitivity
+            g_r.append(g)
+            w_r = np.maximum(w_r, np.abs(1.0 - g))  # eq. 20 without Q
+        if setting.torque is not None:
+            v = setting.torque
+            ratio = true.pu(v) / nominal.pu(v)
+            w_u = np.maximum(w_u, np.abs((1.0 - ratio) * true.sensitivity))  # eq. 27
+    q = _q_filter(ilc, dt).frequency_response(freq)
+
+    def design(active: bool, weight: FloatArray) -> tuple[float | None, float | None]:
+        if not active or not stable:
+            return None, float(np.max(q * weight)) if active else None
+        cutoff = _highest_cutoff(weight, freq, ilc.q_order, dt, ilc.q_cutoff_hz, f_min_hz, tol_hz)
+        return cutoff, float(np.max(q * weight))
+
+    q_r, beta_r = design(setting.reference is not None, w_r)
+    q_u, beta_u = design(setting.torque is not None, w_u)
+    gamma_r, beta_at = None, None
+    if g_r:
+        # eq. 33's gain inside eq. 20: sup |Q_r (1 - gamma_r L_r P_eu,r)| over the set
+        g = np.stack(g_r)
+        sups = [float(np.max(q * np.abs(1.0 - gamma * g))) for gamma in GAMMA_GRID]
+        best = int(np.argmin(sups))
+        gamma_r, beta_at = float(GAMMA_GRID[best]), sups[best]
+    return RobustQ(magnitude, len(weights), q_r, q_u, beta_r, beta_u, stable, gamma_r, beta_at)
+
+
+#: The reference gains searched by :func:`robust_q` (eq. 33's gamma_r).
+GAMMA_GRID = np.round(np.arange(0.05, 1.0001, 0.05), 2)
+
+
+def _fast_response(
+    model: ModelParams, feedback: FeedbackParams, dt: float, freq_hz: FloatArray, joint: int
+) -> LoopResponse:
+    """Pmu, Plu, C, Sp of one plant from its ZOH state space (one matrix exponential).
+
+    The resolvent ``C (zI - Ad)^-1 Bd`` is evaluated by linear solves, which keeps the
+    digits near ``z = 1`` that polynomial evaluation loses; the closed-loop poles are the
+    eigenvalues of the discrete loop's state matrix. Equal to :meth:`Loop.response` to
+    rounding (tested), at a fraction of its cost (it runs once per plant of the set).
+    """
+    a = np.asarray(state_space(model, joint).A, dtype=float)
+    b = np.asarray(state_space(model, joint).B, dtype=float)[:, :1]
+    n = a.shape[0]
+    m = np.zeros((n + 1, n + 1))
+    m[:n, :n], m[:n, n:] = a * dt, b * dt
+    e = linalg.expm(m)
+    ad, bd = e[:n, :n], e[:n, n:]
+    z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * dt)
+    x = np.linalg.solve(z[:, None, None] * np.eye(n) - ad, np.broadcast_to(bd, (len(z), n, 1)))
+    pmu, plu = x[:, 0, 0], x[:, 2, 0]
+    c_tf = make_controller(feedback, dt).transfer_function(joint)
+    c = np.asarray(c_tf(z), dtype=np.complex128).reshape(z.shape)
+    ctrl = ct.ss(c_tf)
+    ac, bc, cc, dc = (np.asarray(v, dtype=float) for v in (ctrl.A, ctrl.B, ctrl.C, ctrl.D))
+    c_m = np.zeros((1, n))
+    c_m[0, 0] = 1.0
+    a_cl = np.block([[ad - bd @ dc @ c_m, bd @ cc], [-bc @ c_m, ac]])
+    radius = float(np.max(np.abs(np.linalg.eigvals(a_cl))))
+    freq = np.asarray(freq_hz, dtype=float)
+    return LoopResponse(freq, pmu, plu, c, 1.0 / (1.0 + c * pmu), radius)
+
+
 __all__ = [
     "DEFAULT_F_MIN_HZ",
     "DEFAULT_N_FREQUENCIES",
     "BetaCurves",
     "Loop",
     "LoopResponse",
+    "RobustQ",
     "SettingBeta",
     "UncertaintyResult",
     "beta_curves",
@@ -596,6 +805,7 @@ __all__ = [
     "loop_response",
     "lti_loop",
     "make_loop",
+    "robust_q",
     "setting_beta",
     "uncertainty_analysis",
     "uncertainty_directions",

@@ -75,7 +75,7 @@ from ..framework import main as run_node
 from ..framework.realtime import RealtimeLoop, SampleWaiter, gc_paused, hot_path_node
 from ..protocol import MessageError, cdr, names, sample_of_ns, unpack_feedforward
 from ..protocol.messages import command_label_of, set_torque, torque_message
-from ..protocol.qos import topic_profile
+from ..protocol.qos import reader_profile, topic_profile
 from ..protocol.stamps import dt_ns
 from .config import ControllerParams
 
@@ -165,6 +165,11 @@ class ControllerNode(HilcNode):
         self._last_k: int | None = None
         self._error = np.zeros(self.n_joints)
         self._zero = np.zeros(self.n_joints)
+        # the sample's buffers: the hot path allocates no array
+        self._total = np.zeros(self.n_joints)
+        self._command_out = np.zeros(self.n_joints)
+        self._neg_limit = -self._limit
+        self._clipped = np.zeros(self.n_joints, dtype=bool)
 
         # Each counter is written by one thread only (lockstep: the executor; realtime: the
         # callbacks write the input counters, the loop the output ones).
@@ -203,7 +208,7 @@ class ControllerNode(HilcNode):
             Float64MultiArray,
             names.NEXT_TRIAL,
             self._on_next_trial,
-            topic_profile(names.NEXT_TRIAL),
+            reader_profile(names.NEXT_TRIAL),
         )
         self.serialized = cdr.usable(self.log.warning)
         decode = cdr.parse_joint_state_named if self.serialized else decode_joint_state
@@ -378,9 +383,9 @@ class ControllerNode(HilcNode):
             return self._zero
         self._active_used = True
         np.subtract(self._reference[k], position, out=self._error)
-        total = self.controller.step(self._error) + self._feedforward[k]
-        u = self.controller.limit_torque(total)
-        if (np.abs(total) > self._limit).any():
+        total = np.add(self.controller.step(self._error), self._feedforward[k], out=self._total)
+        u = np.clip(total, self._neg_limit, self._limit, out=self._command_out)
+        if np.not_equal(u, total, out=self._clipped).any():
             self.counters.torque_limited += 1
         return u
 

@@ -30,7 +30,7 @@ from ..bag import BagError
 from ..framework import ERROR, OK, WARN, HilcNode, NodeSpec, Status
 from ..framework import main as run_node
 from ..protocol import names, pack_feedforward
-from ..protocol.qos import topic_profile
+from ..protocol.qos import reader_profile, topic_profile
 from .config import LearnerParams
 from .session import LearnerSession
 
@@ -73,7 +73,7 @@ class LearnerNode(HilcNode):
             Float64MultiArray, names.NEXT_TRIAL, topic_profile(names.NEXT_TRIAL)
         )
         self.create_subscription(
-            String, names.TRIAL_RECORDED, self._on_recorded, topic_profile(names.TRIAL_RECORDED)
+            String, names.TRIAL_RECORDED, self._on_recorded, reader_profile(names.TRIAL_RECORDED)
         )
 
     def activate(self) -> None:
@@ -155,8 +155,15 @@ class LearnerNode(HilcNode):
             "setting": session.setting.key,
             "state_dir": str(session.state_dir),
         }
+        state = session.state
+        if state.events:
+            values["monitor_actions"] = len(state.events)
+            values["monitor_last"] = state.events[-1].line()
+        values["learning_frozen"] = state.frozen
         if self._last_error is not None:
             return Status(ERROR, self._last_error, values)
+        if state.frozen:
+            return Status(WARN, state.events[-1].line() if state.events else "frozen", values)
         if self._last_gaps:
             return Status(WARN, f"the last bag had {self._last_gaps} gap(s)", values)
         return Status(OK, f"awaiting trial {session.next_trial_id}", values)

@@ -160,6 +160,8 @@ learner:
       setting: refilc_l+trqilc_l       # none, refilc_l|m, trqilc_l|m, refilc_l+trqilc_l|m
       q_cutoff_hz: 30.0                # Hz, Q_r = Q_u = Q1(z^-1) Q1(z) [P]
       q_order: 4                       # Butterworth order of Q1 (must outpace P̂u^-1)
+                                       # or q_sos: [b0, b1, b2, a0, a1, a2, ...]: your own Q1
+      rolloff: error                   # a Q slower than the inverses' growth: error | warn
       start_ramp: 0.2                  # s, raised-cosine ramp of the updates, before the 1st move
       extension: 600                   # held samples past the trial's end for the filters
       gain_scope: trial                # trial (one gain from all joints, eq. 32) | joint

@@ -288,7 +288,7 @@ def beta_curves(
 
 def _q_filter(ilc: ILCParams, dt: float) -> ZeroPhaseLowPass:
     """The learner's Q (``Q_r = Q_u``, as :func:`hilc_core.ilc.make_learner` builds it)."""
-    return design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
+    return ilc.q_filter(dt)
 
 
 @dataclass(frozen=True)

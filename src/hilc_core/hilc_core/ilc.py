@@ -52,7 +52,7 @@ from .inversion import RationalFilter, apply_rows, inverse_of
 from .models import JointModels, nominal_models
 from .monitor import MonitorEvent, growing
 from .params import CommonParams, ModelParams
-from .qfilter import ZeroPhaseLowPass, check_rolloff, design_q
+from .qfilter import ZeroPhaseLowPass, check_rolloff, design_q, zero_phase
 from .trajectory import desired_trajectory, prepare_reference, reference_array
 from .types import FloatArray
 
@@ -195,9 +195,32 @@ class ILCParams:
         "this many times the best so far [-]",
         lo=1.0,
     )
+    q_sos: tuple[float, ...] = param(
+        [],
+        "a Q1 of your own instead of the Butterworth: second-order sections at dt, six "
+        "numbers [b0, b1, b2, a0, a1, a2] per section (e.g. scipy.signal.cheby2(..., "
+        "output='sos'))",
+    )
+    rolloff: str = param(
+        "error",
+        "a Q that does not roll off faster than P̂lu^-1, P̂mu^-1 grow (|Q L| above 2 x "
+        "cutoff not below its cutoff value): error or warn",
+        choices=("error", "warn"),
+    )
 
     def __post_init__(self) -> None:
         parse_setting(self.setting)
+        if len(self.q_sos) % 6:
+            raise ConfigError(
+                f"q_sos: expected six numbers per second-order section, got {len(self.q_sos)}"
+            )
+
+    def q_filter(self, dt: float) -> ZeroPhaseLowPass:
+        """The configured Q: the user's ``q_sos`` if given, else the Butterworth Q1 of
+        ``q_order`` at ``q_cutoff_hz`` (:mod:`hilc_core.qfilter`)."""
+        if self.q_sos:
+            return zero_phase(np.reshape(np.asarray(self.q_sos, dtype=float), (-1, 6)), dt)
+        return design_q(self.q_cutoff_hz, self.q_order, dt)
 
 
 #: A gain rule maps (sum_j ||e_p,k(j)||^2, sum_j ||e_p,1(j)||^2) -> (gamma_u, gamma_r).
@@ -408,7 +431,7 @@ def make_learner(
     reference: ArrayLike | None = None,
     q: ZeroPhaseLowPass | None = None,
     pre_actuation: str | None = None,
-    rolloff: str = "error",
+    rolloff: str | None = None,
 ) -> Learner:
     """Precompute the learner for a configuration.
 
@@ -431,14 +454,16 @@ def make_learner(
         its length sets the trial's.
     q
         The Q filter (:func:`~hilc_core.qfilter.zero_phase` or
-        :func:`~hilc_core.qfilter.design_q`) instead of ``ilc.q_cutoff_hz``/``q_order``.
+        :func:`~hilc_core.qfilter.design_q`) instead of the configured one
+        (:meth:`ILCParams.q_filter`).
     pre_actuation
         ``"refuse"`` or ``"lead_in"`` for a trajectory that does not start at rest
         (:func:`~hilc_core.trajectory.prepare_reference`); default
         ``common.trajectory.pre_actuation``.
     rolloff
         What a Q that does not roll off faster than the inverses grow does
-        (:func:`~hilc_core.qfilter.check_rolloff`): ``"error"``, ``"warn"`` or ``"off"``.
+        (:func:`~hilc_core.qfilter.check_rolloff`): ``"error"``, ``"warn"`` or ``"off"``;
+        default ``ilc.rolloff``.
 
     Raises
     ------
@@ -461,7 +486,7 @@ def make_learner(
                 f"{m.pmu.dt:g} s (P̂mu) and {m.plu.dt:g} s (P̂lu)"
             )
     if q is None:
-        q = design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
+        q = ilc.q_filter(dt)
     qr, qu = q, q
     design_model = _physical_model(common, model, given_models)
     if ilc.q_design == "robust" and design_model is not None:
@@ -473,7 +498,7 @@ def make_learner(
     for m in models:
         for inverted, what in ((m.plu, "P̂lu^-1"), (m.pmu, "P̂mu^-1")):
             g = 1.0 / np.abs(inverted.frequency_response(freqs))
-            check_rolloff(q, g, freqs, what, rolloff)
+            check_rolloff(q, g, freqs, what, ilc.rolloff if rolloff is None else rolloff)
 
     f1 = tuple(RationalFilter.of_model(m.pmu) * inverse_of(m.plu) for m in models)
     raw = desired_trajectory(common) if reference is None else reference

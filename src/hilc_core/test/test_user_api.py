@@ -233,6 +233,35 @@ def test_user_sos_designs_are_refused_with_reasons() -> None:
         zero_phase(np.ones((2, 5)), DT)
 
 
+def test_user_sos_and_rolloff_from_the_configuration() -> None:
+    """``ilc.q_sos`` is the learner's Q and the convergence analysis'; ``ilc.rolloff``
+    turns the roll-off error into a warning."""
+    from hilc_core.convergence import setting_beta
+    from hilc_core.models import perturbed
+
+    sos = signal.cheby2(6, 60.0, 40.0, output="sos", fs=1.0 / DT)
+    ilc = from_params(ILCParams, {"q_sos": [float(v) for v in sos.ravel()], "setting": "refilc_l"})
+    learner = make_learner(COMMON, ilc)
+    np.testing.assert_allclose(
+        learner.qr.frequency_response(FREQS), zero_phase(sos, DT).frequency_response(FREQS)
+    )
+    # a 20 Hz Butterworth given as SOS: Theorem 1's beta_r as for q_cutoff_hz = 20, not 30
+    off = perturbed(COMMON.model, 0.15, {"jl": 1.0, "kj": -1.0})
+    butter = signal.butter(4, 20.0, output="sos", fs=1.0 / DT)
+    given = from_params(ILCParams, {"q_sos": [float(v) for v in butter.ravel()]})
+    b_sos, b20, b30 = (
+        setting_beta("refilc_l", off, COMMON, p).beta_r
+        for p in (given, ILCParams(q_cutoff_hz=20.0), ILCParams())
+    )
+    assert b_sos == pytest.approx(b20, rel=1e-6)
+    assert abs(b_sos - b30) > 1e-3 * b30
+    with pytest.raises(ConfigError, match="six numbers per second-order section"):
+        from_params(ILCParams, {"q_sos": [1.0, 0.0, 0.0, 1.0, 0.0]})
+    slow = from_params(ILCParams, {"q_order": 1, "rolloff": "warn"})
+    with pytest.warns(RolloffWarning):
+        make_learner(COMMON, slow)
+
+
 @pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 8])
 def test_butterworth_of_any_order(order: int) -> None:
     q = design_q(30.0, order, DT)

@@ -80,9 +80,7 @@ def orchestrate_role(args: argparse.Namespace) -> int:
     start = tuple(n for n in args.start.split(",") if n)
     attached = tuple(n for n in names.NODES if n not in start)
     token = written_token(run_dir)
-    config = effective_config(HilcConfig.load(args.config), SETTING, run_dir).updated(
-        {"/**": {"run_token": token}}
-    )
+    config = effective_config(HilcConfig.load(args.config), SETTING, run_dir)
     for sub in ("bags", "learner", "logs"):
         (run_dir / sub).mkdir(parents=True, exist_ok=True)
     started: list[float] = []

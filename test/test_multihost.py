@@ -233,14 +233,25 @@ def test_attached_node_with_other_parameters_is_refused(
     the node got its section of the file inside a namespace: the /**/<node> form).
     """
     from hilc_experiment.config import HilcConfig
-    from hilc_experiment.orchestrate import Orchestrator, RunError, check_attached, write_params
-    from hilc_experiment.orchestrate.hosts import written_token
+    from hilc_experiment.orchestrate import (
+        Orchestrator,
+        RunError,
+        check_attached,
+        effective_config,
+        write_params,
+    )
+    from hilc_experiment.orchestrate.hosts import with_token, written_token
 
     config = support.graph.graph_config(tmp_path / "config")
-    params = write_params(config, support.graph.SETTING, tmp_path / "run")
-    run_config = HilcConfig.load(params)
-    other = run_config.updated({"joint_sim": {"seed": 3, "mode": "realtime"}}).write(
-        tmp_path / "other.yaml"
+    run = tmp_path / "run"
+    write_params(config, support.graph.SETTING, run)
+    token = written_token(run)
+    run_config = effective_config(HilcConfig.load(config), support.graph.SETTING, run)
+    other = with_token(
+        run_config.updated({"joint_sim": {"seed": 3, "mode": "realtime"}}).write(
+            tmp_path / "other.yaml"
+        ),
+        token,
     )
     ns = f"/attach_{os.getpid()}"
     log = tmp_path / "joint_sim.log"
@@ -251,7 +262,7 @@ def test_attached_node_with_other_parameters_is_refused(
             nodes=("joint_sim",),
             namespace=ns,
             attached=("joint_sim",),
-            token=written_token(tmp_path / "run"),
+            token=token,
         )
         with orchestrator:
             assert orchestrator.processes == {}  # nothing started

@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from hilc_core.config import ConfigError, flatten, parameter_specs, to_params
+from hilc_core.config import ConfigError, ParameterFile, flatten, parameter_specs, to_params
 from hilc_core.params import CommonParams, node_config
 from hilc_ros.protocol import names
 
@@ -195,7 +195,7 @@ def written_token(run_dir: Path) -> str:
     path = run_dir / "params.yaml"
     token = ""
     if path.is_file():
-        token = str(HilcConfig.load(path).file.section("/**").get("run_token", ""))
+        token = str(ParameterFile.read(path).section("/**").get(RUN_TOKEN, ""))
     if not token:
         raise ConfigError(
             f"--attach: expected {path} with a run_token, as run_trials --write-params writes "
@@ -203,6 +203,19 @@ def written_token(run_dir: Path) -> str:
             + ("none" if not path.is_file() else "a file without one")
         )
     return token
+
+
+def with_token(path: Path, token: str) -> Path:
+    """Add the run's token to the written parameter file ``path`` (in ``/**``).
+
+    Only in the file of a run across hosts: the nodes another host starts read their token
+    from it. (A tool's input file may hold none, :class:`~hilc_experiment.config.HilcConfig`;
+    this file is the run's output, never a tool's input.)
+    """
+    header = "".join(
+        line[2:] + "\n" for line in path.read_text().splitlines() if line.startswith("# ")
+    )
+    return ParameterFile.read(path).updated({"/**": {RUN_TOKEN: token}}).write(path, header)
 
 
 __all__ = [
@@ -215,5 +228,6 @@ __all__ = [
     "node_parameters",
     "parameter_differences",
     "parse_nodes",
+    "with_token",
     "written_token",
 ]

@@ -358,7 +358,7 @@ def run_trials(
         other parameters, a call was refused or a step timed out. The nodes are stopped
         first and ``run_dir/metrics.json`` records the trials done.
     """
-    from .hosts import check_attached, written_token
+    from .hosts import check_attached, with_token, written_token
 
     config = Path(config).resolve()
     run_dir = Path(run_dir).resolve()
@@ -370,7 +370,6 @@ def run_trials(
     token = None
     if attached:
         token = written_token(run_dir)
-        run_config = run_config.updated({"/**": {"run_token": token}})
     metrics_jsonl = run_dir / "learner" / DEFAULT_METRICS_FILE
     summary_path = run_dir / "metrics.json"
     first = 0
@@ -386,6 +385,9 @@ def run_trials(
     params_file = run_config.write(
         run_dir / "params.yaml", f"effective parameters of this run (from {config})"
     )
+    if token is not None:
+        # The attached nodes were started with this file and its token (write_params).
+        with_token(params_file, token)
     started = time.monotonic()
     error: str | None = None
     exit_codes: dict[str, int] = {}
@@ -561,15 +563,17 @@ def write_params(
     """
     from hilc_ros.protocol.labels import RunToken
 
+    from .hosts import with_token
+
     config = Path(config).resolve()
     run_dir = Path(run_dir).resolve()
     key = parse_setting(setting).key
     run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
-    run_config = run_config.updated({"/**": {"run_token": RunToken.new().token}})
     run_dir.mkdir(parents=True, exist_ok=True)
-    return run_config.write(
+    path = run_config.write(
         run_dir / "params.yaml", f"effective parameters of this run (from {config})"
     )
+    return with_token(path, RunToken.new().token)
 
 
 def _priority_overrides(priority: int) -> dict[str, Mapping[str, Any]]:

@@ -32,11 +32,12 @@ open-loop integration. Both filters start at rest (the joint does; ``q`` is take
 to its initial value).
 
 Numerics: the closed-loop poles are the roots of ``1 + C P̂mu``'s numerator (simple and
-away from ``z = 1``, so the polynomial keeps their digits; tested against the zero-pole
-evaluation to 1e-9); zeros are the models' own and C's denominator roots, with coinciding
-pole-zero pairs cancelled exactly; the gain is matched at one frequency against the
-zero-pole form of eq. 15; the filters run as second-order sections. Any discrete nominal
-models and any LTI controller work (the physical ones, or transfer functions).
+away from ``z = 1``, so the polynomial keeps most of their digits: the filters' responses
+agree with the zero-pole evaluation of eq. 15 to 2e-8, tested); zeros are the models' own
+and C's denominator roots, with coinciding pole-zero pairs cancelled exactly; the gain is
+matched at one frequency against the zero-pole form of eq. 15; the filters run as
+second-order sections. Any discrete nominal models and any LTI controller work (the
+physical ones, or transfer functions).
 """
 
 from __future__ import annotations
@@ -160,7 +161,7 @@ def following_filters(
     c_den = np.asarray(c_tf.den[0][0], dtype=float)
     p_num, p_den = _polynomials(models.pmu)
     # the closed loop's poles: roots of 1 + C P̂mu's numerator, all simple and away from
-    # z = 1 (the loop is stable), so the polynomial keeps their digits
+    # z = 1 (the loop is stable), so the polynomial keeps most of their digits
     char = np.polyadd(np.polymul(c_den, p_den), np.polymul(c_num, p_num))
     poles = np.roots(char).astype(np.complex128)
     f0 = _MATCH_FRACTION / dt

@@ -215,7 +215,7 @@ def paper_gains(ep_norm_sq: FloatArray, ep1_norm_sq: FloatArray) -> tuple[FloatA
     return gamma_u, 1.0 - 0.5 * gamma_u
 
 
-def floored_gains(floor: float, rule: GainRule = paper_gains) -> GainRule:
+def floored_gains(floor: float | FloatArray, rule: GainRule = paper_gains) -> GainRule:
     """``rule`` with ``gamma_u >= floor`` (and ``gamma_r = 1 - gamma_u / 2``, eq. 33's pairing).
 
     Theorem 1 (eq. 9) with ``beta_u < 1`` (eq. 27) says that the torque ILC converges with
@@ -344,44 +344,59 @@ class Learner:
     design_inputs: tuple[CommonParams, ILCParams, ModelParams] | None = None
     gain_mode: str = "paper"
     gain_floor: float = 0.5
+    lead_in: int = 0
+
+    @property
+    def designs(self) -> tuple[RobustDesign | None, ...]:
+        """Theorem 1 over the declared uncertainty per joint (None where nothing needs it).
+
+        Evaluated on first use (``robust_q`` caches it), so that a learner node starts
+        without the ~64 discretizations per joint the set costs.
+        """
+        if self.design_inputs is None:
+            return (None,) * self.n_joints
+        return tuple(_robust_design(*self.design_inputs, j) for j in range(self.n_joints))
 
     @property
     def design(self) -> RobustDesign | None:
-        """Theorem 1 over the declared uncertainty, or None where nothing needs it.
-
-        Evaluated on first use (``robust_q`` caches it), so that a learner node starts
-        without the ~64 discretizations the set costs.
-        """
-        if self.design_inputs is None:
-            return None
-        return _robust_design(*self.design_inputs)
+        """Joint 0's :attr:`designs` entry."""
+        return self.designs[0]
 
     @property
     def rule(self) -> GainRule:
-        """The hybrid gain rule in force: the explicit one, else the configured one."""
+        """The hybrid gain rule in force: the explicit one, else the configured one.
+
+        The floored rules floor each joint's ``gamma_u`` by that joint's Theorem 1 (0 where
+        eq. 27 fails over the declared set: the paper's rule there).
+        """
         if self.gain_rule is not None:
             return self.gain_rule
         if self.gain_mode == "fixed":
             return fixed_gains(self.gain_floor)
-        design = self.design
-        if self.gain_mode == "paper" or design is None or not design.floor_active:
+        if self.gain_mode == "paper":
             return paper_gains
-        if self.gain_mode == "floored":
-            return floored_gains(self.gain_floor)
-        if design.gamma_r_best is None:
-            return paper_gains
-        return floored_gains(min(1.0, 2.0 * (1.0 - design.gamma_r_best)))
+        floors = np.zeros(self.n_joints)
+        for j, d in enumerate(self.designs):
+            if d is None or not d.floor_active:
+                continue
+            if self.gain_mode == "floored":
+                floors[j] = self.gain_floor
+            elif d.gamma_r_best is not None:
+                floors[j] = min(1.0, 2.0 * (1.0 - d.gamma_r_best))
+        return floored_gains(floors) if np.any(floors > 0.0) else paper_gains
 
     @property
     def qr_narrow(self) -> ZeroPhaseLowPass | None:
-        """The Q_r the divergence monitor narrows to (the robust cutoff over the declared
-        uncertainty), or None if it cannot narrow (no reference ILC, no cutoff holds)."""
-        design = self.design
-        if design is None or design.q_r_robust_hz is None:
+        """The Q_r the divergence monitor narrows to (the lowest joint's robust cutoff over
+        the declared uncertainty; Q is shared by the joints), or None if it cannot narrow
+        (no reference ILC, or no cutoff holds for some joint)."""
+        cutoffs = [
+            None if d is None or d.q_r_robust_hz is None else min(d.q_r_robust_hz, d.q_r_hz)
+            for d in self.designs
+        ]
+        if any(c is None for c in cutoffs):
             return None
-        return design_q(min(design.q_r_robust_hz, design.q_r_hz), self.qr.order, self.dt)
-
-    lead_in: int = 0
+        return design_q(min(c for c in cutoffs if c is not None), self.qr.order, self.dt)
 
     @property
     def n_joints(self) -> int:
@@ -459,10 +474,11 @@ def make_learner(
     qr, qu = q, q
     design_model = _physical_model(common, model, given_models)
     if ilc.q_design == "robust" and design_model is not None:
-        design = _robust_design(common, ilc, design_model)
-        if design is not None:
-            qr = design_q(design.q_r_hz, ilc.q_order, dt)
-            qu = design_q(design.q_u_hz, ilc.q_order, dt)
+        designs = [_robust_design(common, ilc, design_model, j) for j in range(common.n_joints)]
+        if all(d is not None for d in designs):
+            # one Q for all joints: the lowest joint's cutoff
+            qr = design_q(min(d.q_r_hz for d in designs if d), ilc.q_order, dt)
+            qu = design_q(min(d.q_u_hz for d in designs if d), ilc.q_order, dt)
     freqs = np.linspace(0.5, 0.5 / dt, 2000)
     for m in models:
         for inverted, what in ((m.plu, "P̂lu^-1"), (m.pmu, "P̂mu^-1")):
@@ -545,8 +561,11 @@ def _physical_model(
     return None if common.model_lti.given else common.model
 
 
-def _robust_design(common: CommonParams, ilc: ILCParams, model: ModelParams) -> RobustDesign | None:
-    """Theorem 1 over the declared uncertainty, where the configuration needs it."""
+def _robust_design(
+    common: CommonParams, ilc: ILCParams, model: ModelParams, joint: int = 0
+) -> RobustDesign | None:
+    """Theorem 1 over the declared uncertainty for one joint, where the configuration
+    needs it."""
     setting = parse_setting(ilc.setting)
     needed = (
         ilc.q_design == "robust"
@@ -562,7 +581,7 @@ def _robust_design(common: CommonParams, ilc: ILCParams, model: ModelParams) -> 
     # convergence imports this module (Setting, ILCParams): imported here, not at the top.
     from .convergence import robust_q
 
-    r = robust_q(common, ilc, ilc.uncertainty, nominal_model=model)
+    r = robust_q(common, ilc, ilc.uncertainty, nominal_model=model, joint=joint)
     q_r = r.q_r_cutoff_hz if r.q_r_cutoff_hz is not None else ilc.q_cutoff_hz
     q_u = r.q_u_cutoff_hz if r.q_u_cutoff_hz is not None else ilc.q_cutoff_hz
     return RobustDesign(

@@ -43,15 +43,16 @@ LOWER = {"jm": 1.0, "jl": 1.0, "kj": -1.0, "dj": -1.0, "dm": 1.0, "dl": 1.0}
 def test_following_filters_are_pu_times_the_nominal_sensitivity(variant: str) -> None:
     """P̂u Ŝp and Ŝp (eq. 15) against the zero-pole evaluation of convergence: the
     filters' poles are the characteristic polynomial's roots, shared modes cancelled,
-    gains matched at one frequency, so agreement to 1e-9 from 0.01 Hz to Nyquist checks
-    roots, cancellation, gain and delay together."""
+    gains matched at one frequency, so agreement from 0.01 Hz to Nyquist checks roots,
+    cancellation, gain and delay together. 1e-7: the polynomial's root at the slow
+    closed-loop pole (0.9967) carries ~1e-8 (measured 1.8e-8 below 1 Hz, 1e-15 above 50)."""
     f = np.geomspace(0.01, 499.0, 400)
     c_tf = FeedbackController.from_params(COMMON.feedback, DT).transfer_function()
     ff = following_filters(joint_models(COMMON.model, DT), c_tf, variant)
     lr = loop_response(COMMON.model, COMMON.feedback, DT, f)
     pu = lr.plu if variant == "L" else lr.pmu
-    np.testing.assert_allclose(ff.plant.frequency_response(f), pu * lr.sensitivity, rtol=1e-9)
-    np.testing.assert_allclose(ff.sensitivity.frequency_response(f), lr.sensitivity, rtol=1e-9)
+    np.testing.assert_allclose(ff.plant.frequency_response(f), pu * lr.sensitivity, rtol=1e-7)
+    np.testing.assert_allclose(ff.sensitivity.frequency_response(f), lr.sensitivity, rtol=1e-7)
     # and the time-domain filter is that response: its impulse response's DFT
     impulse = np.zeros(1 << 15)
     impulse[0] = 1.0

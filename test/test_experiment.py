@@ -65,7 +65,7 @@ def test_results_json_is_complete(experiment: tuple[Path, dict]) -> None:
         )
     fields = {
         "trial_id", "load_rms", "load_max", "true_load_rms", "true_load_max",
-        "ep_rms", "gamma_u", "gamma_r", "counts", "source",
+        "ep_rms", "gamma_u", "gamma_r", "counts", "source", "monitor",
     }  # fmt: skip
     for case in on_disk["cases"].values():
         assert set(case["settings"]) == set(SETTINGS)
@@ -74,10 +74,18 @@ def test_results_json_is_complete(experiment: tuple[Path, dict]) -> None:
             assert [m["trial_id"] for m in run["iterations"]] == list(range(ITERATIONS + 1))
             for m in run["iterations"]:
                 assert set(m) == fields
-                figures = [v for k, v in m.items() if k not in ("trial_id", "counts", "source")]
+                figures = [
+                    v for k, v in m.items() if k not in ("trial_id", "counts", "source", "monitor")
+                ]
                 assert all(math.isfinite(x) for v in figures for x in v)
     for key in ("config", "package_versions", "wall_time_s", "convergence", "quantization_floor"):
         assert key in on_disk
+    # the robustness view: every setting and gain rule over its 30 iterations, offline
+    rob = on_disk["robustness"]
+    for group in ("settings", "gain_rules"):
+        for run in rob[group].values():
+            assert [m["trial_id"] for m in run["iterations"]] == list(range(rob["iterations"] + 1))
+    assert set(rob["settings"]) == set(SETTINGS)
     assert on_disk["package_versions"]["rosbags"] != "not installed"
     for name in (
         "README.md", "fig4_trajectory.png", "load_error_accurate.png",

@@ -15,7 +15,10 @@ One module per concept:
   feedback C; :mod:`~hilc_core.trajectory`: the desired load trajectory;
 * :mod:`~hilc_core.ilc`: the reference and torque ILC and their hybrid gains (eqs. 17-33);
   :mod:`~hilc_core.metrics`: the figures of a trial;
-* :mod:`~hilc_core.convergence`: Theorem 1 over frequency and uncertainty (Fig. 6);
+* :mod:`~hilc_core.convergence`: Theorem 1 over frequency and uncertainty (Fig. 6), the
+  robust Q and reference gain over a declared uncertainty;
+* :mod:`~hilc_core.following`: the drift-free model-following error the loop sees;
+  :mod:`~hilc_core.monitor`: the divergence monitor;
 * :mod:`~hilc_core.runner`: closed-loop trials offline, around any plant;
 * :mod:`~hilc_core.identification`: the nominal model identified from one closed-loop
   trial (excitation, closed-loop frequency responses, the physical fit).
@@ -33,14 +36,17 @@ from .controller import Controller, FeedbackController, LTIController, make_cont
 from .convergence import (
     BetaCurves,
     Loop,
+    RobustQ,
     UncertaintyResult,
     beta_curves,
     loop_response,
     lti_loop,
     make_loop,
+    robust_q,
     setting_beta,
     uncertainty_analysis,
 )
+from .following import FollowingFilters, following_filters
 from .identification import (
     ExcitationParams,
     IdentificationError,
@@ -51,6 +57,7 @@ from .identification import (
     identify,
 )
 from .ilc import (
+    GAIN_RULES,
     SETTINGS,
     Diagnostics,
     Feedforward,
@@ -58,9 +65,12 @@ from .ilc import (
     ILCParams,
     Learner,
     LearnerState,
+    RobustDesign,
     Setting,
     TrialData,
     feedforward,
+    fixed_gains,
+    floored_gains,
     initial_state,
     make_learner,
     paper_gains,
@@ -80,6 +90,7 @@ from .models import (
     sign_corners,
     state_space,
 )
+from .monitor import MonitorEvent, growing
 from .params import (
     DYNAMIC_PARAMETERS,
     CommonParams,
@@ -117,6 +128,7 @@ __version__ = "0.2.0"
 
 __all__ = [
     "DYNAMIC_PARAMETERS",
+    "GAIN_RULES",
     "SETTINGS",
     "BetaCurves",
     "CommonParams",
@@ -130,6 +142,7 @@ __all__ = [
     "FeedbackParams",
     "Feedforward",
     "FloatArray",
+    "FollowingFilters",
     "GainRule",
     "ILCParams",
     "IdentTrial",
@@ -144,11 +157,14 @@ __all__ = [
     "LinearPlant",
     "Loop",
     "ModelParams",
+    "MonitorEvent",
     "NominalLTIParams",
     "ParameterFile",
     "Plant",
     "RationalFilter",
     "Reference",
+    "RobustDesign",
+    "RobustQ",
     "RolloffWarning",
     "RunResult",
     "SaturationWarning",
@@ -168,8 +184,12 @@ __all__ = [
     "desired_load",
     "desired_trajectory",
     "feedforward",
+    "fixed_gains",
+    "floored_gains",
+    "following_filters",
     "from_lti",
     "from_params",
+    "growing",
     "identify",
     "initial_state",
     "inverse_of",
@@ -191,6 +211,7 @@ __all__ = [
     "reference_array",
     "resample",
     "resonances",
+    "robust_q",
     "run_setting",
     "run_trial",
     "setting_beta",

@@ -167,17 +167,26 @@ class HilcConfig:
         unknown = [
             s
             for s in file.sections
-            if s.lstrip("/") not in (*names.NODES, EXPERIMENT, IDENTIFICATION, "**")
+            if s.removeprefix("/**/").lstrip("/")
+            not in (*names.NODES, EXPERIMENT, IDENTIFICATION, "**")
         ]
         if unknown:
             raise ConfigError(
                 f"{file.source}: unknown section {unknown[0]!r} (expected /**, "
-                f"{', '.join(names.NODES)}, {EXPERIMENT} or {IDENTIFICATION})"
+                f"{', '.join(names.NODES)} (or /**/<node>), {EXPERIMENT} or {IDENTIFICATION})"
             )
         # What the nodes will refuse is refused here, before any starts: what rcl cannot
         # read, and each node's section as the node validates it (framework parameters
         # included).
         check_ros_parameters(file)
+        for section in file.sections:
+            if "run_token" in file.section(section):
+                # rcl lets a node's section of the file win over the orchestrator's -p: the
+                # node would refuse everything its run sends it
+                raise ConfigError(
+                    f"{section}.run_token: expected no run_token in a tool's parameter file "
+                    "(each run draws its own and gives it to its nodes)"
+                )
         common, sim = offline_config(file.node(names.JOINT_SIM), SimParams, names.JOINT_SIM)
         _, controller = offline_config(
             file.node(names.CONTROLLER), ControllerParams, names.CONTROLLER
@@ -201,8 +210,22 @@ class HilcConfig:
         return HilcConfig.of(self.file.updated(changes))
 
     def write(self, path: str | Path, header: str = "") -> Path:
-        """Write the parameter file (``header`` as comments at the top)."""
-        return self.file.write(path, header)
+        """Write the parameter file the nodes start with (``header`` as comments at the top).
+
+        Each node's section is written as ``/**/<node>``, after ``/**``: rcl gives a plain
+        ``<node>`` section only to the node in the root namespace, and the nodes of a rig
+        started in a namespace (``__ns:=/rig1``) must get theirs too.
+        """
+        data = {"/**": {"ros__parameters": self.file.section("/**")}}
+        for node in names.NODES:
+            # the node's own sections merged as rcl would, without the /** part
+            keys = (f"/**/{node}", node, f"/{node}")
+            own = {k: {"ros__parameters": self.file.section(k)} for k in keys}
+            data[f"/**/{node}"] = {"ros__parameters": ParameterFile(own).node(node)}
+        for section in self.file.sections:
+            if section.removeprefix("/**/").lstrip("/") not in (*names.NODES, "**"):
+                data[section] = {"ros__parameters": self.file.section(section)}
+        return ParameterFile(data, self.file.source).write(path, header)
 
 
 __all__ = [

@@ -12,7 +12,9 @@ For each trial i:
    ``learner/next_trial`` of trial i + 1.
 
 Every wait checks that the node processes are alive (a node that died is reported at
-once, by name, with the end of its log) and has a timeout.
+once, by name, with the end of its log) and has a timeout. Nodes the orchestrator did not
+start (``attached``: running on another host, :mod:`.hosts`) are driven the same way;
+one that leaves the graph after it was seen is reported at once too.
 
 Strangers (docs/SECURITY.md): each orchestrator draws a run token and gives it to its nodes
 (``-p run_token:=...``); it takes only its own learner's arrays (signed with the token,
@@ -33,7 +35,7 @@ from typing import Any
 
 from hilc_ros.protocol import MessageError, configure_ros_network, labels, names
 from hilc_ros.protocol.messages import unpack_feedforward
-from hilc_ros.protocol.qos import topic_profile
+from hilc_ros.protocol.qos import reader_profile, topic_profile
 
 from .processes import NodeProcess, RunError, stop_processes
 
@@ -53,6 +55,9 @@ RECORDER_FAILED = "cannot record trial"
 NOT_RETRIED = ("the disk is full",)
 #: The lifecycle state a node must reach before a trial (lifecycle_msgs/State).
 ACTIVE = "active"
+#: Period of the graph look-up that notices an attached node leaving [s]: a look-up
+#: walks every participant's endpoints, too much for every spin.
+GRAPH_CHECK_PERIOD_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -86,12 +91,18 @@ class Orchestrator:
     timeout_s
         Longest wait for any one step [s].
     nodes
-        The nodes to start.
+        The nodes of the graph.
     n_samples
         Samples of a trial; if given, a trial the simulator ends early is an error at once.
     namespace
         The graph's namespace (``/`` or e.g. ``/rig1``): the nodes are started in it and the
         driver talks to them there.
+    attached
+        The nodes of ``nodes`` that are not started here: they already run (on another
+        host, or started by hand) in ``namespace`` with the run's parameter file.
+    token
+        The run's token (``run_token``; default: a new one). Attached nodes were started
+        with it in the run's parameter file (:func:`hilc_experiment.orchestrate.write_params`).
     """
 
     def __init__(
@@ -101,7 +112,14 @@ class Orchestrator:
         nodes: Sequence[str] = names.NODES,
         n_samples: int | None = None,
         namespace: str = "/",
+        attached: Sequence[str] = (),
+        token: str | None = None,
     ) -> None:
+        unknown = sorted(set(attached) - set(nodes))
+        if unknown:
+            raise RunError(
+                f"attached nodes: expected some of {', '.join(nodes)}, got {', '.join(unknown)}"
+            )
         self.run_dir = run_dir
         self.params_file = run_dir / "params.yaml"
         self.logs = run_dir / "logs"
@@ -115,15 +133,23 @@ class Orchestrator:
         self.env = env
         #: The run's token: every node of this orchestrator gets it, and acts only on what
         #: carries it.
-        self.token = labels.RunToken.new()
+        self.token = labels.RunToken.new() if token is None else labels.RunToken(token)
         self._ros_args = [] if namespace in ("", "/") else ["-r", f"__ns:={namespace}"]
         self._ros_args += ["-p", f"run_token:={self.token.token}"]
+        #: Every node of the graph, started here or attached.
+        self.nodes = tuple(nodes)
+        #: The nodes this orchestrator did not start.
+        self.attached = tuple(n for n in nodes if n in attached)
         self.processes = {
             name: NodeProcess(
                 name, self.params_file, self.logs / f"{name}.log", env, self._ros_args
             )
             for name in nodes
+            if name not in attached
         }
+        #: Attached nodes seen in the graph; the time of the last look-up [monotonic s].
+        self._seen: set[str] = set()
+        self._graph_checked = 0.0
         #: Processes replaced by :meth:`restart`, with the exit code they were stopped with.
         self.replaced: list[tuple[NodeProcess, int]] = []
         self.next_trial_id: int | None = None
@@ -177,21 +203,21 @@ class Orchestrator:
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         node.create_subscription(
-            Float64MultiArray, names.NEXT_TRIAL, self._on_next, topic_profile(names.NEXT_TRIAL)
+            Float64MultiArray, names.NEXT_TRIAL, self._on_next, reader_profile(names.NEXT_TRIAL)
         )
         # VOLATILE readers match latched writers too; this node exists before the first
         # bag, so it misses none.
         events = topic_profile(names.TRIAL_DONE)
         node.create_subscription(String, names.TRIAL_RECORDED, self._on_recorded, events)
         node.create_subscription(
-            UInt32, names.ARMED_TRIAL, self._on_armed, topic_profile(names.ARMED_TRIAL)
+            UInt32, names.ARMED_TRIAL, self._on_armed, reader_profile(names.ARMED_TRIAL)
         )
         node.create_subscription(UInt32, names.TRIAL_DONE, self._on_trial_done, events)
         clients = {
             s: node.create_client(Trigger, s)
             for s in (names.RESET, names.START_TRIAL, names.RECORD_START)
         }
-        states = {n: node.create_client(GetState, f"{n}/get_state") for n in self.processes}
+        states = {n: node.create_client(GetState, f"{n}/get_state") for n in self.nodes}
         permit = node.create_publisher(
             String, names.TRIAL_PERMIT, topic_profile(names.TRIAL_PERMIT)
         )
@@ -266,11 +292,24 @@ class Orchestrator:
 
     # -- waiting
     def check_nodes(self, doing: str) -> None:
-        """Raise RunError if a node process has exited."""
+        """Raise RunError if a node process has exited or an attached node left the graph."""
         for p in self.processes.values():
             code = p.poll()
             if code is not None:
                 raise RunError(f"while {doing}: {p.describe_exit(code)}")
+        now = time.monotonic()
+        if not self.attached or now - self._graph_checked < GRAPH_CHECK_PERIOD_S:
+            return
+        self._graph_checked = now
+        ns = self.namespace if self.namespace not in ("", "/") else "/"
+        present = {n for n, space in self.ros.node.get_node_names_and_namespaces() if space == ns}
+        gone = sorted(self._seen - present)
+        if gone:
+            raise RunError(
+                f"while {doing}: {', '.join(gone)} (not started by this run) left the graph "
+                f"in namespace {ns}: see the logs of the host that runs it"
+            )
+        self._seen |= present & set(self.attached)
 
     def spin_until(
         self, done: Callable[[], bool], doing: str, timeout_s: float | None = None, log: str = ""
@@ -313,6 +352,10 @@ class Orchestrator:
         self.spin_until(future.done, doing, log=log)
         return future.result()
 
+    def request(self, client: Any, request: Any, doing: str, log: str = "") -> Any:
+        """Call a service once (waiting for it, watching the nodes); its response."""
+        return self._result(client, request, doing, log)
+
     def call(self, service: str) -> str:
         """Call a std_srvs/Trigger service of the graph until it accepts; its message.
 
@@ -343,8 +386,8 @@ class Orchestrator:
         return str(response.current_state.label)
 
     def wait_active(self) -> None:
-        """Wait until every node process reports the lifecycle state ``active``."""
-        for name in self.processes:
+        """Wait until every node reports the lifecycle state ``active``."""
+        for name in self.nodes:
 
             def active(name: str = name) -> bool:
                 return self.lifecycle_state(name) == ACTIVE
@@ -375,7 +418,7 @@ class Orchestrator:
 
         node = self.ros.node
         sub = node.create_subscription(
-            self.ros.next_trial_type, names.NEXT_TRIAL, on_message, topic_profile(names.NEXT_TRIAL)
+            self.ros.next_trial_type, names.NEXT_TRIAL, on_message, reader_profile(names.NEXT_TRIAL)
         )
         try:
             self.spin_until(lambda: trial_id in seen, doing, log="learner")
@@ -391,7 +434,7 @@ class Orchestrator:
         if not self._settled:
             self.wait_active()
         self.wait_for_next_trial(trial_id)
-        if names.CONTROLLER in self.processes:
+        if names.CONTROLLER in self.nodes:
             self.spin_until(
                 lambda: self.armed_trial == trial_id,
                 f"waiting for the controller to hold the arrays of trial {trial_id} "
@@ -437,11 +480,14 @@ class Orchestrator:
         def recorded() -> bool:
             ended = self.trial_done[done_before:]
             if self.n_samples is not None and ended and ended[0] < self.n_samples:
-                sim = self.processes[names.JOINT_SIM]
-                tail = sim.log_tail(4).replace("\n", "\n    ")
+                sim = self.processes.get(names.JOINT_SIM)
+                where = "its host's log (attached)"
+                if sim is not None:
+                    tail = sim.log_tail(4).replace("\n", "\n    ")
+                    where = f"{sim.log_path}:\n    {tail}"
                 raise RunError(
                     f"joint_sim ended trial {trial_id} after {ended[0]} of {self.n_samples} "
-                    f"samples; see {sim.log_path}:\n    {tail}"
+                    f"samples; see {where}"
                 )
             return len(self.recorded) > before
 
@@ -487,9 +533,13 @@ class Orchestrator:
     def restart(self, name: str, sig: int = signal.SIGKILL) -> int:
         """Stop node ``name`` with ``sig`` and start it again; its old exit code.
 
+        Only a node this orchestrator started can be restarted (RunError otherwise).
+
         After restarting the learner, waits until the new process has published the
         arrays of the awaited trial (it loaded the persisted state).
         """
+        if name not in self.processes:
+            raise RunError(f"cannot restart {name}: this run did not start it (attached)")
         old = self.processes[name]
         old.send(sig)
         code = old.wait(self.timeout_s)
@@ -533,6 +583,7 @@ def write_summary(path: Path, data: Mapping[str, Any]) -> None:
 
 __all__ = [
     "DEFAULT_TIMEOUT_S",
+    "GRAPH_CHECK_PERIOD_S",
     "RETRY_PERIOD_S",
     "SETTLE_S",
     "Orchestrator",

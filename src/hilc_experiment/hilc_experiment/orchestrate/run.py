@@ -22,6 +22,11 @@ its persisted state, every bag of a trial it has not learned from (a partial bag
 complete one whose update was lost) is moved to ``set_aside/``, and the run goes on from
 the learner's next trial. In lockstep the result is bit-identical to an uninterrupted run
 (without encoder noise: a restarted joint_sim starts its noise sequence again).
+
+Across hosts (:mod:`.hosts`, docs/DEPLOYMENT.md), ``--write-params`` writes
+``params.yaml`` (with the run's token) for the nodes another host starts, and
+``--attach NAMESPACE`` drives the nodes already running there, starting only those named
+by ``--start``.
 """
 
 from __future__ import annotations
@@ -219,8 +224,12 @@ def _summary_json(
     }
 
 
-def _prepare_run_dir(run_dir: Path) -> None:
-    for sub, what in (("learner/state.json", "a learner state"), ("bags", "bags")):
+def _prepare_run_dir(run_dir: Path, attached: Sequence[str] = ()) -> None:
+    # An attached learner started with this run's file has written its state already.
+    checks = [("bags", "bags")]
+    if names.LEARNER not in attached:
+        checks.append(("learner/state.json", "a learner state"))
+    for sub, what in checks:
         path = run_dir / sub
         if path.exists() and (path.is_file() or any(path.iterdir())):
             raise ConfigError(
@@ -297,6 +306,7 @@ def run_trials(
     after_trial: Callable[[int, Orchestrator], None] | None = None,
     namespace: str = "/",
     resume: bool = False,
+    start: Sequence[str] | None = None,
 ) -> RunSummary:
     """Run trial 0 and ``iterations`` learning iterations through the node graph.
 
@@ -326,6 +336,13 @@ def run_trials(
     resume
         Continue the interrupted run in ``run_dir`` (see the module docstring) instead of
         refusing a directory that holds one; ``config`` must be the one it started with.
+    start
+        The nodes this run starts (default: all four). The others are *attached*: they
+        already run in ``namespace``, on this host or another, started with this run's
+        ``params.yaml`` as :func:`write_params` wrote it (whose run token this run uses);
+        their parameters are checked before the first trial
+        (:func:`hilc_experiment.orchestrate.hosts.check_attached`) and they are left
+        running at the end.
 
     Returns
     -------
@@ -337,16 +354,23 @@ def run_trials(
     ConfigError
         If the configuration, setting or mode is invalid, or ``run_dir`` holds a run.
     RunError
-        If a node died or exited non-zero, a call was refused or a step timed out. The
-        nodes are stopped first and ``run_dir/metrics.json`` records the trials done.
+        If a node died or exited non-zero, an attached node left the graph or runs with
+        other parameters, a call was refused or a step timed out. The nodes are stopped
+        first and ``run_dir/metrics.json`` records the trials done.
     """
+    from .hosts import check_attached, written_token
+
     config = Path(config).resolve()
     run_dir = Path(run_dir).resolve()
     if iterations < 0:
         raise ConfigError(f"iterations: expected an integer >= 0, got {iterations}")
     key = parse_setting(setting).key
-    # Every section is validated before anything is created: a bad file leaves nothing.
     run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
+    attached = () if start is None else tuple(n for n in names.NODES if n not in start)
+    token = None
+    if attached:
+        token = written_token(run_dir)
+        run_config = run_config.updated({"/**": {"run_token": token}})
     metrics_jsonl = run_dir / "learner" / DEFAULT_METRICS_FILE
     summary_path = run_dir / "metrics.json"
     first = 0
@@ -358,7 +382,7 @@ def run_trials(
         trials = _previous_reports(run_dir, metrics_jsonl, min(first, iterations + 1))
         _prepare_resume(run_dir, first)
     else:
-        _prepare_run_dir(run_dir)
+        _prepare_run_dir(run_dir, attached)
     params_file = run_config.write(
         run_dir / "params.yaml", f"effective parameters of this run (from {config})"
     )
@@ -378,15 +402,26 @@ def run_trials(
     if first > iterations:
         return _run_summary(run_dir, config, params_file, key, mode, iterations, trials, 0.0, {})
     orchestrator = Orchestrator(
-        run_dir, timeout_s, n_samples=run_config.common.n_samples, namespace=namespace
+        run_dir,
+        timeout_s,
+        n_samples=run_config.common.n_samples,
+        namespace=namespace,
+        attached=attached,
+        token=token,
     )
     try:
         with orchestrator:
+            if attached:
+                orchestrator.wait_active()
+                check_attached(orchestrator, run_config)
             for i in range(first, iterations + 1):
                 bag = orchestrator.run_trial(i)
                 found = [m for m in read_metrics(metrics_jsonl) if m.trial_id == i]
                 if not found:
-                    raise RunError(f"the learner published trial {i + 1} but no metrics of {i}")
+                    where = f" in {metrics_jsonl}" if names.LEARNER in attached else ""
+                    raise RunError(
+                        f"the learner published trial {i + 1} but no metrics of {i}{where}"
+                    )
                 report = TrialReport(
                     i, found[-1], time.monotonic() - orchestrator.trial_started, bag
                 )
@@ -505,6 +540,38 @@ def resume_run(
     )
 
 
+def write_params(
+    config: Path,
+    setting: str,
+    run_dir: Path,
+    mode: str = "lockstep",
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Path:
+    """Write ``run_dir/params.yaml``, the file every node of a run starts with, and stop.
+
+    For nodes another host starts (``run_trials --attach``): the file :func:`run_trials`
+    writes for the same arguments, with a new run token in ``/**`` (``run_token``) that
+    the attached run then uses, so that the nodes started with the file act on its
+    commands, arrays and permits. Creates ``run_dir``.
+
+    Raises
+    ------
+    ConfigError
+        If the configuration, setting or mode is invalid.
+    """
+    from hilc_ros.protocol.labels import RunToken
+
+    config = Path(config).resolve()
+    run_dir = Path(run_dir).resolve()
+    key = parse_setting(setting).key
+    run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
+    run_config = run_config.updated({"/**": {"run_token": RunToken.new().token}})
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return run_config.write(
+        run_dir / "params.yaml", f"effective parameters of this run (from {config})"
+    )
+
+
 def _priority_overrides(priority: int) -> dict[str, Mapping[str, Any]]:
     """The ``realtime.priority`` of the two nodes on the 1 kHz path (none if 0)."""
     if not priority:
@@ -523,7 +590,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "The run directory receives params.yaml, bags/, learner/ (state, metrics.jsonl),\n"
         "logs/<node>.log and metrics.json.\n\n"
         "example:\n  run_trials --config config/hilc.yaml --setting refilc_l+trqilc_l "
-        "--iterations 10 --run-dir runs/demo",
+        "--iterations 10 --run-dir runs/demo\n\n"
+        "across hosts (docs/DEPLOYMENT.md):\n"
+        "  run_trials --run-dir runs/demo --write-params   # then start the robot's nodes\n"
+        "  run_trials --run-dir runs/demo --attach /rig1 --start recorder,learner",
     )
     parser.add_argument(
         "--config", type=Path, default=None, help="parameter file (default: the installed one)"
@@ -558,6 +628,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--namespace", default="/", help="the graph's namespace, e.g. /rig1 (default /)"
     )
     parser.add_argument(
+        "--attach",
+        metavar="NAMESPACE",
+        default=None,
+        help="drive the graph already running in NAMESPACE (e.g. on another host), starting "
+        "only the nodes of --start; the running nodes must use RUN_DIR/params.yaml as "
+        "--write-params wrote it",
+    )
+    parser.add_argument(
+        "--start",
+        default="",
+        metavar="NODES",
+        help="with --attach: the nodes to start here, comma-separated (e.g. recorder,learner)",
+    )
+    parser.add_argument(
+        "--write-params",
+        action="store_true",
+        help="write RUN_DIR/params.yaml (what each host's nodes start with), print the nodes' "
+        "command lines and exit",
+    )
+    parser.add_argument(
         "--timeout",
         type=positive_float,
         default=DEFAULT_TIMEOUT_S,
@@ -567,6 +657,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_ros_network()
 
     def body() -> int:
+        from .hosts import node_command, parse_nodes
+
+        if args.start and args.attach is None:
+            raise ConfigError("--start: only with --attach NAMESPACE (else every node starts)")
+        if args.resume is not None and (args.attach is not None or args.write_params):
+            raise ConfigError("--resume: not with --attach or --write-params")
+        namespace = args.namespace if args.attach is None else args.attach
+        if args.write_params:
+            path = write_params(
+                args.config or default_config_path(),
+                args.setting,
+                args.run_dir,
+                mode=args.mode,
+                overrides=_priority_overrides(args.rt_priority),
+            )
+            print(path)
+            for name in names.NODES:
+                print(" ".join(node_command(name, path, namespace)))
+            return 0
         try:
             if args.resume is not None:
                 summary = resume_run(
@@ -585,11 +694,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     overrides=_priority_overrides(args.rt_priority),
                     progress=lambda report: print(report, flush=True),
                     timeout_s=args.timeout,
-                    namespace=args.namespace,
+                    namespace=namespace,
+                    start=None if args.attach is None else parse_nodes(args.start),
                 )
         except RunError as exc:
             where = args.resume or args.run_dir
-            raise RunError(f"{exc}\n(continue with: run_trials --resume {where})") from None
+            raise RunError(f"{exc}; continue with: run_trials --resume {where}") from None
         print(
             f"{summary.setting}: {len(summary.trials)} trials in {summary.wall_time_s:.1f} s; "
             f"results in {summary.run_dir}"

@@ -41,6 +41,7 @@ models and any LTI controller work (the physical ones, or transfer functions).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import control as ct
@@ -140,6 +141,39 @@ class FollowingFilters:
         return self.plant.apply(mu) - self.sensitivity.apply(q - q[..., :1])
 
 
+def following_errors(
+    filters: Sequence[FollowingFilters], mu: FloatArray, q: FloatArray
+) -> FloatArray:
+    """:meth:`FollowingFilters.error` of every joint, row ``j`` with ``filters[j]``.
+
+    Joints with the same filters (equal sections and delays: identical joints) are
+    filtered together, one ``sosfilt`` call per filter along the last axis; each row is
+    exactly what ``filters[j].error(mu[j], q[j])`` gives.
+
+    Raises
+    ------
+    ValueError
+        If ``mu`` and ``q`` are not one row per filter.
+    """
+    mu = np.asarray(mu, dtype=float)
+    q = np.asarray(q, dtype=float)
+    if mu.ndim != 2 or mu.shape[0] != len(filters) or q.shape != mu.shape:
+        raise ValueError(
+            f"following_errors: expected mu and q of shape ({len(filters)}, n_samples), "
+            f"got {mu.shape} and {q.shape}"
+        )
+    groups: dict[bytes, list[int]] = {}
+    for j, f in enumerate(filters):
+        sizes = [f.plant.delay, f.sensitivity.delay, len(f.plant.sos), len(f.sensitivity.sos)]
+        key = np.array(sizes, dtype=np.int64).tobytes()
+        key += f.plant.sos.tobytes() + f.sensitivity.sos.tobytes()
+        groups.setdefault(key, []).append(j)
+    out = np.empty_like(mu)
+    for members in groups.values():
+        out[members] = filters[members[0]].error(mu[members], q[members])
+    return out
+
+
 def following_filters(
     models: JointModels, c_tf: ct.TransferFunction, output: str
 ) -> FollowingFilters:
@@ -198,4 +232,4 @@ def _polynomials(model: DiscreteModel) -> tuple[FloatArray, FloatArray]:
     return np.asarray(num, dtype=float), np.asarray(den, dtype=float)
 
 
-__all__ = ["CausalFilter", "FollowingFilters", "following_filters"]
+__all__ = ["CausalFilter", "FollowingFilters", "following_errors", "following_filters"]

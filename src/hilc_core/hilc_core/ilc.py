@@ -47,7 +47,7 @@ from numpy.typing import ArrayLike
 
 from .config import ConfigError, param
 from .controller import make_controller
-from .following import FollowingFilters, following_filters
+from .following import FollowingFilters, following_errors, following_filters
 from .inversion import RationalFilter, apply_rows, inverse_of
 from .models import JointModels, nominal_models
 from .monitor import MonitorEvent, growing
@@ -826,7 +826,7 @@ def update(
         q_u = load if setting.torque == "L" else motor
         # eq. 21, the nominal plant starting at rest at the measured initial angle
         e_p_open = _rows(learner.pu, mu, before="zero") - (q_u - q_u[:, :1])
-        e_p = np.stack([f.error(m, q) for f, m, q in zip(learner.following, mu, q_u, strict=True)])
+        e_p = following_errors(learner.following, mu, q_u)
         ep_norm_sq = np.sum(e_p**2, axis=-1)
         l_u_e_p = mu - _rows(learner.pu_inv, q_u)
     ep1 = ep_norm_sq if state.ep1_norm_sq is None else state.ep1_norm_sq

@@ -82,3 +82,25 @@ def test_q_with_its_cached_steady_state_is_sosfiltfilt_exactly() -> None:
     reference = signal.sosfiltfilt(q.sos, padded, axis=-1, padtype=None)[:, q.pad : -q.pad]
     np.testing.assert_array_equal(q.apply(x), reference)
     np.testing.assert_array_equal(q.apply(x[4]), reference[4])
+
+
+def test_following_errors_of_all_joints_are_each_joints_own() -> None:
+    from hilc_core.controller import FeedbackController
+    from hilc_core.following import following_errors, following_filters
+    from hilc_core.params import FeedbackParams
+
+    c_tf = FeedbackController.from_params(FeedbackParams(), DT).transfer_function()
+    models = [
+        joint_models(PARAMS, DT),
+        joint_models(perturbed(PARAMS, 0.15, {"kj": 1.0, "jl": -1.0}), DT),
+    ]
+    filters = [following_filters(m, c_tf, "L") for m in models]
+    filters = [filters[0], filters[1], filters[0]]
+    mu = _signals(3, 1200, seed=4)
+    q = _signals(3, 1200, seed=5)
+    together = following_errors(filters, mu, q)
+    for j, f in enumerate(filters):
+        np.testing.assert_array_equal(together[j], f.error(mu[j], q[j]))
+    assert not np.allclose(together[1], filters[0].error(mu[1], q[1]))  # joint 1 differs
+    with pytest.raises(ValueError, match=r"expected mu and q of shape \(3, n_samples\)"):
+        following_errors(filters, mu[:2], q[:2])

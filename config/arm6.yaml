@@ -106,6 +106,3 @@ learner:
       start_ramp: 0.2
       gain_scope: joint                # each joint's gains from its own e_p; trial (eq. 32's sum
                                        # over the joints) would couple the joints' learning
-      gain_rule: paper                 # theorem1's floor is one number for the whole arm, today
-                                       # designed on joint1 alone (ilc._robust_design calls
-                                       # robust_q for joint 0): it would couple the joints too

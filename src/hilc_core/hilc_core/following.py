@@ -32,15 +32,17 @@ open-loop integration. Both filters start at rest (the joint does; ``q`` is take
 to its initial value).
 
 Numerics: the closed-loop poles are the roots of ``1 + C P̂mu``'s numerator (simple and
-away from ``z = 1``, so the polynomial keeps their digits; tested against the zero-pole
-evaluation to 1e-9); zeros are the models' own and C's denominator roots, with coinciding
-pole-zero pairs cancelled exactly; the gain is matched at one frequency against the
-zero-pole form of eq. 15; the filters run as second-order sections. Any discrete nominal
-models and any LTI controller work (the physical ones, or transfer functions).
+away from ``z = 1``, so the polynomial keeps most of their digits: the filters' responses
+agree with the zero-pole evaluation of eq. 15 to 2e-8, tested); zeros are the models' own
+and C's denominator roots, with coinciding pole-zero pairs cancelled exactly; the gain is
+matched at one frequency against the zero-pole form of eq. 15; the filters run as
+second-order sections. Any discrete nominal models and any LTI controller work (the
+physical ones, or transfer functions).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import control as ct
@@ -140,6 +142,39 @@ class FollowingFilters:
         return self.plant.apply(mu) - self.sensitivity.apply(q - q[..., :1])
 
 
+def following_errors(
+    filters: Sequence[FollowingFilters], mu: FloatArray, q: FloatArray
+) -> FloatArray:
+    """:meth:`FollowingFilters.error` of every joint, row ``j`` with ``filters[j]``.
+
+    Joints with the same filters (equal sections and delays: identical joints) are
+    filtered together, one ``sosfilt`` call per filter along the last axis; each row is
+    exactly what ``filters[j].error(mu[j], q[j])`` gives.
+
+    Raises
+    ------
+    ValueError
+        If ``mu`` and ``q`` are not one row per filter.
+    """
+    mu = np.asarray(mu, dtype=float)
+    q = np.asarray(q, dtype=float)
+    if mu.ndim != 2 or mu.shape[0] != len(filters) or q.shape != mu.shape:
+        raise ValueError(
+            f"following_errors: expected mu and q of shape ({len(filters)}, n_samples), "
+            f"got {mu.shape} and {q.shape}"
+        )
+    groups: dict[bytes, list[int]] = {}
+    for j, f in enumerate(filters):
+        sizes = [f.plant.delay, f.sensitivity.delay, len(f.plant.sos), len(f.sensitivity.sos)]
+        key = np.array(sizes, dtype=np.int64).tobytes()
+        key += f.plant.sos.tobytes() + f.sensitivity.sos.tobytes()
+        groups.setdefault(key, []).append(j)
+    out = np.empty_like(mu)
+    for members in groups.values():
+        out[members] = filters[members[0]].error(mu[members], q[members])
+    return out
+
+
 def following_filters(
     models: JointModels, c_tf: ct.TransferFunction, output: str
 ) -> FollowingFilters:
@@ -160,7 +195,7 @@ def following_filters(
     c_den = np.asarray(c_tf.den[0][0], dtype=float)
     p_num, p_den = _polynomials(models.pmu)
     # the closed loop's poles: roots of 1 + C P̂mu's numerator, all simple and away from
-    # z = 1 (the loop is stable), so the polynomial keeps their digits
+    # z = 1 (the loop is stable), so the polynomial keeps most of their digits
     char = np.polyadd(np.polymul(c_den, p_den), np.polymul(c_num, p_num))
     poles = np.roots(char).astype(np.complex128)
     f0 = _MATCH_FRACTION / dt
@@ -198,4 +233,4 @@ def _polynomials(model: DiscreteModel) -> tuple[FloatArray, FloatArray]:
     return np.asarray(num, dtype=float), np.asarray(den, dtype=float)
 
 
-__all__ = ["CausalFilter", "FollowingFilters", "following_filters"]
+__all__ = ["CausalFilter", "FollowingFilters", "following_errors", "following_filters"]

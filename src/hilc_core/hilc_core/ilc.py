@@ -47,12 +47,12 @@ from numpy.typing import ArrayLike
 
 from .config import ConfigError, param
 from .controller import make_controller
-from .following import FollowingFilters, following_filters
+from .following import FollowingFilters, following_errors, following_filters
 from .inversion import RationalFilter, apply_rows, inverse_of
 from .models import JointModels, nominal_models
 from .monitor import MonitorEvent, growing
 from .params import CommonParams, ModelParams
-from .qfilter import ZeroPhaseLowPass, check_rolloff, design_q
+from .qfilter import ZeroPhaseLowPass, check_rolloff, design_q, zero_phase
 from .trajectory import desired_trajectory, prepare_reference, reference_array
 from .types import FloatArray
 
@@ -195,9 +195,32 @@ class ILCParams:
         "this many times the best so far [-]",
         lo=1.0,
     )
+    q_sos: tuple[float, ...] = param(
+        [],
+        "a Q1 of your own instead of the Butterworth: second-order sections at dt, six "
+        "numbers [b0, b1, b2, a0, a1, a2] per section (e.g. scipy.signal.cheby2(..., "
+        "output='sos'))",
+    )
+    rolloff: str = param(
+        "error",
+        "a Q that does not roll off faster than P̂lu^-1, P̂mu^-1 grow (|Q L| above 2 x "
+        "cutoff not below its cutoff value): error or warn",
+        choices=("error", "warn"),
+    )
 
     def __post_init__(self) -> None:
         parse_setting(self.setting)
+        if len(self.q_sos) % 6:
+            raise ConfigError(
+                f"q_sos: expected six numbers per second-order section, got {len(self.q_sos)}"
+            )
+
+    def q_filter(self, dt: float) -> ZeroPhaseLowPass:
+        """The configured Q: the user's ``q_sos`` if given, else the Butterworth Q1 of
+        ``q_order`` at ``q_cutoff_hz`` (:mod:`hilc_core.qfilter`)."""
+        if self.q_sos:
+            return zero_phase(np.reshape(np.asarray(self.q_sos, dtype=float), (-1, 6)), dt)
+        return design_q(self.q_cutoff_hz, self.q_order, dt)
 
 
 #: A gain rule maps (sum_j ||e_p,k(j)||^2, sum_j ||e_p,1(j)||^2) -> (gamma_u, gamma_r).
@@ -215,7 +238,7 @@ def paper_gains(ep_norm_sq: FloatArray, ep1_norm_sq: FloatArray) -> tuple[FloatA
     return gamma_u, 1.0 - 0.5 * gamma_u
 
 
-def floored_gains(floor: float, rule: GainRule = paper_gains) -> GainRule:
+def floored_gains(floor: float | FloatArray, rule: GainRule = paper_gains) -> GainRule:
     """``rule`` with ``gamma_u >= floor`` (and ``gamma_r = 1 - gamma_u / 2``, eq. 33's pairing).
 
     Theorem 1 (eq. 9) with ``beta_u < 1`` (eq. 27) says that the torque ILC converges with
@@ -344,44 +367,59 @@ class Learner:
     design_inputs: tuple[CommonParams, ILCParams, ModelParams] | None = None
     gain_mode: str = "paper"
     gain_floor: float = 0.5
+    lead_in: int = 0
+
+    @property
+    def designs(self) -> tuple[RobustDesign | None, ...]:
+        """Theorem 1 over the declared uncertainty per joint (None where nothing needs it).
+
+        Evaluated on first use (``robust_q`` caches it), so that a learner node starts
+        without the ~64 discretizations per joint the set costs.
+        """
+        if self.design_inputs is None:
+            return (None,) * self.n_joints
+        return tuple(_robust_design(*self.design_inputs, j) for j in range(self.n_joints))
 
     @property
     def design(self) -> RobustDesign | None:
-        """Theorem 1 over the declared uncertainty, or None where nothing needs it.
-
-        Evaluated on first use (``robust_q`` caches it), so that a learner node starts
-        without the ~64 discretizations the set costs.
-        """
-        if self.design_inputs is None:
-            return None
-        return _robust_design(*self.design_inputs)
+        """Joint 0's :attr:`designs` entry."""
+        return self.designs[0]
 
     @property
     def rule(self) -> GainRule:
-        """The hybrid gain rule in force: the explicit one, else the configured one."""
+        """The hybrid gain rule in force: the explicit one, else the configured one.
+
+        The floored rules floor each joint's ``gamma_u`` by that joint's Theorem 1 (0 where
+        eq. 27 fails over the declared set: the paper's rule there).
+        """
         if self.gain_rule is not None:
             return self.gain_rule
         if self.gain_mode == "fixed":
             return fixed_gains(self.gain_floor)
-        design = self.design
-        if self.gain_mode == "paper" or design is None or not design.floor_active:
+        if self.gain_mode == "paper":
             return paper_gains
-        if self.gain_mode == "floored":
-            return floored_gains(self.gain_floor)
-        if design.gamma_r_best is None:
-            return paper_gains
-        return floored_gains(min(1.0, 2.0 * (1.0 - design.gamma_r_best)))
+        floors = np.zeros(self.n_joints)
+        for j, d in enumerate(self.designs):
+            if d is None or not d.floor_active:
+                continue
+            if self.gain_mode == "floored":
+                floors[j] = self.gain_floor
+            elif d.gamma_r_best is not None:
+                floors[j] = min(1.0, 2.0 * (1.0 - d.gamma_r_best))
+        return floored_gains(floors) if np.any(floors > 0.0) else paper_gains
 
     @property
     def qr_narrow(self) -> ZeroPhaseLowPass | None:
-        """The Q_r the divergence monitor narrows to (the robust cutoff over the declared
-        uncertainty), or None if it cannot narrow (no reference ILC, no cutoff holds)."""
-        design = self.design
-        if design is None or design.q_r_robust_hz is None:
+        """The Q_r the divergence monitor narrows to (the lowest joint's robust cutoff over
+        the declared uncertainty; Q is shared by the joints), or None if it cannot narrow
+        (no reference ILC, or no cutoff holds for some joint)."""
+        cutoffs = [
+            None if d is None or d.q_r_robust_hz is None else min(d.q_r_robust_hz, d.q_r_hz)
+            for d in self.designs
+        ]
+        if any(c is None for c in cutoffs):
             return None
-        return design_q(min(design.q_r_robust_hz, design.q_r_hz), self.qr.order, self.dt)
-
-    lead_in: int = 0
+        return design_q(min(c for c in cutoffs if c is not None), self.qr.order, self.dt)
 
     @property
     def n_joints(self) -> int:
@@ -408,7 +446,7 @@ def make_learner(
     reference: ArrayLike | None = None,
     q: ZeroPhaseLowPass | None = None,
     pre_actuation: str | None = None,
-    rolloff: str = "error",
+    rolloff: str | None = None,
 ) -> Learner:
     """Precompute the learner for a configuration.
 
@@ -431,14 +469,16 @@ def make_learner(
         its length sets the trial's.
     q
         The Q filter (:func:`~hilc_core.qfilter.zero_phase` or
-        :func:`~hilc_core.qfilter.design_q`) instead of ``ilc.q_cutoff_hz``/``q_order``.
+        :func:`~hilc_core.qfilter.design_q`) instead of the configured one
+        (:meth:`ILCParams.q_filter`).
     pre_actuation
         ``"refuse"`` or ``"lead_in"`` for a trajectory that does not start at rest
         (:func:`~hilc_core.trajectory.prepare_reference`); default
         ``common.trajectory.pre_actuation``.
     rolloff
         What a Q that does not roll off faster than the inverses grow does
-        (:func:`~hilc_core.qfilter.check_rolloff`): ``"error"``, ``"warn"`` or ``"off"``.
+        (:func:`~hilc_core.qfilter.check_rolloff`): ``"error"``, ``"warn"`` or ``"off"``;
+        default ``ilc.rolloff``.
 
     Raises
     ------
@@ -461,19 +501,20 @@ def make_learner(
                 f"{m.pmu.dt:g} s (P̂mu) and {m.plu.dt:g} s (P̂lu)"
             )
     if q is None:
-        q = design_q(ilc.q_cutoff_hz, ilc.q_order, dt)
+        q = ilc.q_filter(dt)
     qr, qu = q, q
     design_model = _physical_model(common, model, given_models)
     if ilc.q_design == "robust" and design_model is not None:
-        design = _robust_design(common, ilc, design_model)
-        if design is not None:
-            qr = design_q(design.q_r_hz, ilc.q_order, dt)
-            qu = design_q(design.q_u_hz, ilc.q_order, dt)
+        designs = [_robust_design(common, ilc, design_model, j) for j in range(common.n_joints)]
+        if all(d is not None for d in designs):
+            # one Q for all joints: the lowest joint's cutoff
+            qr = design_q(min(d.q_r_hz for d in designs if d), ilc.q_order, dt)
+            qu = design_q(min(d.q_u_hz for d in designs if d), ilc.q_order, dt)
     freqs = np.linspace(0.5, 0.5 / dt, 2000)
     for m in models:
         for inverted, what in ((m.plu, "P̂lu^-1"), (m.pmu, "P̂mu^-1")):
             g = 1.0 / np.abs(inverted.frequency_response(freqs))
-            check_rolloff(q, g, freqs, what, rolloff)
+            check_rolloff(q, g, freqs, what, ilc.rolloff if rolloff is None else rolloff)
 
     f1 = tuple(RationalFilter.of_model(m.pmu) * inverse_of(m.plu) for m in models)
     raw = desired_trajectory(common) if reference is None else reference
@@ -551,8 +592,11 @@ def _physical_model(
     return None if common.model_lti.given else common.model
 
 
-def _robust_design(common: CommonParams, ilc: ILCParams, model: ModelParams) -> RobustDesign | None:
-    """Theorem 1 over the declared uncertainty, where the configuration needs it."""
+def _robust_design(
+    common: CommonParams, ilc: ILCParams, model: ModelParams, joint: int = 0
+) -> RobustDesign | None:
+    """Theorem 1 over the declared uncertainty for one joint, where the configuration
+    needs it."""
     setting = parse_setting(ilc.setting)
     needed = (
         ilc.q_design == "robust"
@@ -568,7 +612,7 @@ def _robust_design(common: CommonParams, ilc: ILCParams, model: ModelParams) -> 
     # convergence imports this module (Setting, ILCParams): imported here, not at the top.
     from .convergence import robust_q
 
-    r = robust_q(common, ilc, ilc.uncertainty, nominal_model=model)
+    r = robust_q(common, ilc, ilc.uncertainty, nominal_model=model, joint=joint)
     q_r = r.q_r_cutoff_hz if r.q_r_cutoff_hz is not None else ilc.q_cutoff_hz
     q_u = r.q_u_cutoff_hz if r.q_u_cutoff_hz is not None else ilc.q_cutoff_hz
     return RobustDesign(
@@ -826,7 +870,7 @@ def update(
         q_u = load if setting.torque == "L" else motor
         # eq. 21, the nominal plant starting at rest at the measured initial angle
         e_p_open = _rows(learner.pu, mu, before="zero") - (q_u - q_u[:, :1])
-        e_p = np.stack([f.error(m, q) for f, m, q in zip(learner.following, mu, q_u, strict=True)])
+        e_p = following_errors(learner.following, mu, q_u)
         ep_norm_sq = np.sum(e_p**2, axis=-1)
         l_u_e_p = mu - _rows(learner.pu_inv, q_u)
     ep1 = ep_norm_sq if state.ep1_norm_sq is None else state.ep1_norm_sq

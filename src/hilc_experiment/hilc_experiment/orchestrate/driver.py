@@ -51,6 +51,8 @@ RETRY_PERIOD_S = 0.05
 SETTLE_S = 1.0
 #: What the recorder logs when a bag cannot be written (hilc_ros.recorder.node).
 RECORDER_FAILED = "cannot record trial"
+#: A query without an answer after this long is asked again [s].
+QUERY_RETRY_S = 5.0
 #: Refusals that waiting cannot cure: the call fails at once.
 NOT_RETRIED = ("the disk is full",)
 #: The lifecycle state a node must reach before a trial (lifecycle_msgs/State).
@@ -379,11 +381,28 @@ class Orchestrator:
             self.spin_for(RETRY_PERIOD_S, f"retrying {service} ({why})")
 
     def lifecycle_state(self, node: str) -> str:
-        """The lifecycle state of ``node`` (``unconfigured``, ``inactive``, ``active``...)."""
-        response = self._result(
-            self.ros.states[node], self.ros.get_state.Request(), f"{node}/get_state", node
-        )
-        return str(response.current_state.label)
+        """The lifecycle state of ``node`` (``unconfigured``, ``inactive``, ``active``...).
+
+        The query is asked again every :data:`QUERY_RETRY_S` without an answer: a
+        response can be lost (seen at a loaded start: the node logs "failed to send
+        response (timeout)" and the client waits forever), and asking twice is harmless.
+        """
+        client = self.ros.states[node]
+        doing = f"{node}/get_state"
+        self.spin_until(client.service_is_ready, f"waiting for {doing}", log=node)
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            future = client.call_async(self.ros.get_state.Request())
+            until = min(time.monotonic() + QUERY_RETRY_S, deadline)
+
+            def answered_or_due(future: Any = future, until: float = until) -> bool:
+                return bool(future.done()) or time.monotonic() > until
+
+            self.spin_until(answered_or_due, doing, log=node)
+            if future.done():
+                return str(future.result().current_state.label)
+            if time.monotonic() > deadline:
+                raise RunError(f"timed out after {self.timeout_s:g} s while {doing}")
 
     def wait_active(self) -> None:
         """Wait until every node reports the lifecycle state ``active``."""

@@ -357,7 +357,11 @@ def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
     probe = support.graph.Probe()
     try:
         node.start()
-        assert probe.spin_until(lambda: len(probe.next_trials) == 1), node.log_tail()
+        # The first array follows the node's start-up (imports, the learner's design).
+        first = probe.spin_until(
+            lambda: len(probe.next_trials) == 1, timeout=support.ros.STARTUP_TIMEOUT
+        )
+        assert first, node.log_tail()
         assert probe.next_trials[0].trial_id == 0
         before = support.bags.dir_snapshot(state_dir)
         for what, bag in bad_bags.items():

@@ -191,13 +191,16 @@ def test_sourced_python_imports_the_installed_package(install: Path, pkg: str) -
     assert Path(result.stdout.strip()).is_relative_to(install / pkg), result.stdout
 
 
-def test_one_parameter_file_installed_by_one_package_no_symlinks(install: Path) -> None:
+def test_one_copy_of_the_parameter_files_installed_by_one_package_no_symlinks(
+    install: Path,
+) -> None:
     assert not [p for p in SRC.rglob("*") if p.is_symlink()], "symlinks in src/"
     installed = sorted(install.glob("*/share/*/config/*.yaml"))
-    assert installed == [
-        install / CONFIG_PACKAGE / "share" / CONFIG_PACKAGE / "config" / CONFIG.name
-    ]
-    assert installed[0].read_bytes() == CONFIG.read_bytes()
+    sources = sorted(CONFIG.parent.glob("*.yaml"))
+    share = install / CONFIG_PACKAGE / "share" / CONFIG_PACKAGE / "config"
+    assert installed == [share / source.name for source in sources]
+    for source, copy in zip(sources, installed, strict=True):
+        assert copy.read_bytes() == source.read_bytes(), copy
 
 
 def test_run_trials_runs_in_the_workspace(install: Path, tmp_path: Path) -> None:

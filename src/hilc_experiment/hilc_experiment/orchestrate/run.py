@@ -382,12 +382,15 @@ def run_trials(
         _prepare_resume(run_dir, first)
     else:
         _prepare_run_dir(run_dir, attached)
-    params_file = run_config.write(
-        run_dir / "params.yaml", f"effective parameters of this run (from {config})"
-    )
-    if token is not None:
-        # The attached nodes were started with this file and its token (write_params).
-        with_token(params_file, token)
+    params_file = run_dir / "params.yaml"
+    header = f"effective parameters of this run (from {config})"
+    if token is None:
+        run_config.write(params_file, header)
+    else:
+        # The attached nodes were started with this file and its token (write_params), and
+        # may be reading it now: it is replaced at once, never seen without its token.
+        draft = run_config.write(run_dir / ".params.yaml.new", header)
+        os.replace(with_token(draft, token), params_file)
     started = time.monotonic()
     error: str | None = None
     exit_codes: dict[str, int] = {}

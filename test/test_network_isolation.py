@@ -27,19 +27,13 @@ from types import ModuleType
 from typing import Any
 
 import pytest
-from hilc_ros.protocol.network import DISCOVERY_RANGE_VAR, DOMAIN_ID_VAR, configure_ros_network
-
-#: Variables that would change discovery behind the helper's back in the child processes.
-DISCOVERY_OVERRIDES = (
+from hilc_ros.protocol.network import (
     DISCOVERY_RANGE_VAR,
-    "ROS_LOCALHOST_ONLY",
-    "ROS_STATIC_PEERS",
-    "FASTRTPS_DEFAULT_PROFILES_FILE",
-    "FASTDDS_DEFAULT_PROFILES_FILE",
-    "RMW_FASTRTPS_USE_QOS_FROM_XML",
-    "ROS_DISCOVERY_SERVER",
-    "RMW_IMPLEMENTATION",
+    DISCOVERY_VARS,
+    DOMAIN_ID_VAR,
+    configure_ros_network,
 )
+
 EXCHANGE_TIMEOUT_S = 20.0
 
 
@@ -205,7 +199,7 @@ class Exchange:
 
 
 def _child_env() -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k not in DISCOVERY_OVERRIDES}
+    env = {k: v for k, v in os.environ.items() if k not in DISCOVERY_VARS}
     env["PYTHONUNBUFFERED"] = "1"
     return env
 

@@ -32,23 +32,14 @@ import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from hilc_ros.protocol.network import DISCOVERY_VARS
+
 #: Prefix of every namespace a lab makes: ``hilc-<creator pid>-<random>-<host>``.
 PREFIX = "hilc-"
 NETNS_DIR = Path("/run/netns")
 SHM_DIR = Path("/dev/shm")
 #: Fast DDS's shared-memory segments and port lock files (nothing else is ever removed).
 FASTDDS_SHM = f"{SHM_DIR}/fastrtps_"
-#: Variables that would change discovery behind the lab's back in its processes.
-DISCOVERY_VARS = (
-    "ROS_AUTOMATIC_DISCOVERY_RANGE",
-    "ROS_LOCALHOST_ONLY",
-    "ROS_STATIC_PEERS",
-    "FASTRTPS_DEFAULT_PROFILES_FILE",
-    "FASTDDS_DEFAULT_PROFILES_FILE",
-    "RMW_FASTRTPS_USE_QOS_FROM_XML",
-    "ROS_DISCOVERY_SERVER",
-    "RMW_IMPLEMENTATION",
-)
 _SHM_POLL_S = 0.5
 
 

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .config import ConfigError
+from .models import require_siso
 from .params import FeedbackParams
 from .types import FloatArray
 
@@ -167,16 +168,7 @@ class Controller(Protocol):
 
 def _discrete(sys: ct.LTI, dt: float, method: str, what: str) -> ct.StateSpace:
     """A SISO controller as a discrete state-space system at ``dt``."""
-    if not isinstance(sys, ct.LTI):
-        raise ConfigError(
-            f"{what}: expected a python-control LTI object (control.tf or control.ss), "
-            f"got {type(sys).__name__}"
-        )
-    if sys.ninputs != 1 or sys.noutputs != 1:
-        raise ConfigError(
-            f"{what}: expected a SISO controller (motor position error -> torque), got "
-            f"{sys.ninputs} input(s) and {sys.noutputs} output(s)"
-        )
+    require_siso(sys, what, "motor position error -> torque")
     if isinstance(sys, ct.TransferFunction):
         num = np.trim_zeros(np.asarray(sys.num_list[0][0], dtype=float), "f")
         den = np.trim_zeros(np.asarray(sys.den_list[0][0], dtype=float), "f")

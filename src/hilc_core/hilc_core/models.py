@@ -167,6 +167,35 @@ def _zero_pole_gain(sysd: ct.LTI, dt: float) -> DiscreteModel:
     return DiscreteModel(zeros, poles, float(gain.real), delay, dt)
 
 
+def require_siso(sys: object, what: str, maps: str) -> None:
+    """Refuse anything but a SISO python-control LTI object.
+
+    Parameters
+    ----------
+    sys
+        What the user gave.
+    what
+        Its name in the message (e.g. ``"pmu"``).
+    maps
+        What it maps, for the message (e.g. ``"torque -> angle"``).
+
+    Raises
+    ------
+    ConfigError
+        Naming what was expected and what was given.
+    """
+    if not isinstance(sys, ct.LTI):
+        raise ConfigError(
+            f"{what}: expected a python-control LTI object (control.tf or control.ss), "
+            f"got {type(sys).__name__}"
+        )
+    if sys.ninputs != 1 or sys.noutputs != 1:
+        raise ConfigError(
+            f"{what}: expected a SISO system ({maps}), got {sys.ninputs} input(s) "
+            f"and {sys.noutputs} output(s)"
+        )
+
+
 def from_lti(sys: ct.LTI, dt: float, what: str = "model") -> DiscreteModel:
     """A user's SISO model (python-control LTI object) as a discrete zero-pole-gain model.
 
@@ -196,16 +225,7 @@ def from_lti(sys: ct.LTI, dt: float, what: str = "model") -> DiscreteModel:
         If the system is not an LTI object, not SISO, not causal (more zeros than poles),
         identically zero, or discrete with another sample time.
     """
-    if not isinstance(sys, ct.LTI):
-        raise ConfigError(
-            f"{what}: expected a python-control LTI object (control.tf or control.ss), "
-            f"got {type(sys).__name__}"
-        )
-    if sys.ninputs != 1 or sys.noutputs != 1:
-        raise ConfigError(
-            f"{what}: expected a SISO system (torque -> angle), got {sys.ninputs} input(s) "
-            f"and {sys.noutputs} output(s)"
-        )
+    require_siso(sys, what, "torque -> angle")
     if sys.isctime():
         sysd = ct.c2d(sys, dt, method="zoh")
     else:

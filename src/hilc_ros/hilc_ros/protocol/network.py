@@ -21,6 +21,18 @@ DOMAIN_ID_VAR = "ROS_DOMAIN_ID"
 #: Domain IDs hilc uses for tests: above 101 the RTPS ports collide with Linux's
 #: ephemeral port range.
 TEST_DOMAIN_IDS = range(1, 102)
+#: The variables besides the domain that decide where DDS discovers and sends: a test or
+#: lab that sets up its own network removes them from its processes' environment.
+DISCOVERY_VARS = (
+    DISCOVERY_RANGE_VAR,
+    "ROS_LOCALHOST_ONLY",
+    "ROS_STATIC_PEERS",
+    "FASTRTPS_DEFAULT_PROFILES_FILE",
+    "FASTDDS_DEFAULT_PROFILES_FILE",
+    "RMW_FASTRTPS_USE_QOS_FROM_XML",
+    "ROS_DISCOVERY_SERVER",
+    "RMW_IMPLEMENTATION",
+)
 
 
 def configure_ros_network(

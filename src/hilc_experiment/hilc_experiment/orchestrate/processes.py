@@ -7,7 +7,7 @@ live in its ``bin/``), the console script next to the running interpreter is use
 
 A node must not outlive its orchestrator (a node left running would meet the next run on
 the same domain, and a learner would go on learning): the orchestrator names itself in
-the child's ``HILC_PARENT_PID``; the node asks the kernel for SIGTERM when its parent dies
+the child's ``HILC_PARENT_PID``; the node asks the kernel for SIGKILL when its parent dies
 (``PR_SET_PDEATHSIG``) and checks that its parent is still that process
 (:mod:`hilc_ros.framework.executor`). Not between fork and exec (``preexec_fn``): Python
 code in the child of a multithreaded parent (rclpy's threads) can deadlock there, and a

@@ -46,7 +46,12 @@ _PR_SET_PDEATHSIG = 1
 
 
 def die_with_parent() -> None:
-    """If an orchestrator started this process (``HILC_PARENT_PID``): SIGTERM when it dies.
+    """If an orchestrator started this process (``HILC_PARENT_PID``): SIGKILL when it dies.
+
+    SIGKILL, not SIGTERM: a fresh-clone CI run left joint_sim and the recorder alive for
+    minutes after their orchestrator's SIGKILL with SIGTERM (its handler only asks the spin
+    to end, and their shutdown did not complete); an orphan must end for sure, and what it
+    had recorded is safe without a clean close (flushed chunks, the bag marked open).
 
     ``PR_SET_PDEATHSIG`` (Linux; elsewhere :func:`orphaned` remains). Set by the node
     itself, after exec: the orchestrator's rclpy threads make Python code between fork and
@@ -56,7 +61,7 @@ def die_with_parent() -> None:
     if not os.environ.get(PARENT_ENV):
         return
     with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
 
 
 def orphaned() -> bool:

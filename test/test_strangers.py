@@ -216,7 +216,9 @@ def test_a_stranger_changes_nothing_in_a_lockstep_run(
         g, w = summary.metrics[k], clean.metrics[k]
         for field in ("load_rms", "load_max", "true_load_rms", "ep_rms", "gamma_u", "gamma_r"):
             assert getattr(g, field) == getattr(w, field), (k, field)
-        assert sum(g.counts.values()) == 0, g.counts
+        # nothing lost or repaired; a sample joint_sim resent (lockstep_resend: an answer
+        # lost at start-up) is an identical copy, which the reader counts and accepts
+        assert sum(v for c, v in g.counts.items() if c != "duplicated_samples") == 0, g.counts
     # ... because every stranger's message was refused, and said so
     assert stranger.counters[("joint_sim", "stranger_commands")] > 0, dict(stranger.counters)
     assert stranger.counters[("recorder", "stranger_commands")] > 0, dict(stranger.counters)

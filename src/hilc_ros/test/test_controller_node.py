@@ -49,6 +49,9 @@ DURATION = 0.5
 #: Watchdog of the lockstep tests [s]: long enough that a loaded test process does not
 #: trip it between samples, short enough to test quickly.
 WATCHDOG = 0.3
+#: Resend an unanswered sample after this long [s], as joint_sim's ``lockstep_resend``:
+#: the controller's first answers can be lost before its writer matched our reader.
+RESEND = 0.5
 
 
 def offline_torques(common: CommonParams, ff: Feedforward, motor: np.ndarray) -> np.ndarray:
@@ -83,6 +86,7 @@ def _test_node(support: Any, name: str, namespace: str | None = None) -> Any:
     """A test node with the support's timeouts and the diagnostics reader at hand."""
     h = support.ros.RosNode(name, namespace=namespace)
     h.STARTUP_TIMEOUT = support.ros.STARTUP_TIMEOUT
+    h.ANSWER_TIMEOUT = support.ros.ANSWER_TIMEOUT
     h.diagnostics_values = support.ros.diagnostics_values
     return h
 
@@ -112,6 +116,8 @@ class Rig:
         self.diags: list[dict[str, str]] = []
         #: The answers to the first samples, before any arrays arrived (see the fixture).
         self.initial: list[np.ndarray] = []
+        #: Samples published again because no answer came within RESEND.
+        self.resent = 0
 
         def on_torque(msg: Any) -> None:
             self.labels.append(msg.layout.dim[0].label)
@@ -194,7 +200,11 @@ class Rig:
         """Publish encoder sample k and wait for the torque labeled ``sample=k``."""
         self.answers.pop(k, None)
         self.publish_sample(k, q)
-        assert self.h.spin_until(lambda: k in self.answers), f"no answer to sample {k}"
+        deadline = time.monotonic() + self.h.ANSWER_TIMEOUT
+        while not self.h.spin_until(lambda: k in self.answers, RESEND):
+            assert time.monotonic() < deadline, f"no answer to sample {k}"
+            self.resent += 1
+            self.publish_sample(k, q)
         return self.answers[k]
 
     def run_trial(self, motor: np.ndarray, at: dict[int, Any] | None = None) -> np.ndarray:
@@ -281,12 +291,36 @@ def test_lockstep_equals_offline_and_arrays_switch_at_trial_start(rig: tuple[Rig
     assert u1[0, n // 3] == 5.0
     assert u1[0, 2 * n // 3] == -5.0
     labeled = [x for x in r.labels if x != "joint"]
-    # each command names its sample and the trial whose arrays computed it
-    assert labeled == [f"sample={k} trial={t}" for t in (11, 12) for k in range(n)]
+    # each command names its sample and the trial whose arrays computed it; a resent
+    # sample's answer comes again (when the first was only slow), never another one
+    expected = [f"sample={k} trial={t}" for t in (11, 12) for k in range(n)]
+    assert list(dict.fromkeys(labeled)) == expected
+    assert len(labeled) <= 2 * n + r.resent
     assert "trial 11 arrays active from sample 0" in proc.log()
     assert "trial 12 arrays active from sample 0" in proc.log()
     # the limit's clipping is warned about once, at the trial start after it happened
     assert proc.log().count("the torque limit [5.0] N m clipped commands") == 1
+
+
+def test_a_repeated_sample_gets_the_same_command_and_c_steps_once(rig: tuple[Rig, Any]) -> None:
+    """A sample sent again (joint_sim's lockstep resend) is answered with the command
+    already sent; the trial's commands stay the offline ones."""
+    r, _proc = rig
+    n = r.common.n_samples
+    ff = arrays(41, n, seed=11)
+    q = positions(ff, seed=12)
+    r.send_arrays(ff)
+    before, resent = r.counter("repeated_samples"), r.resent
+    repeated = (0, 1, n // 2, n - 1)
+    u = np.empty_like(q)
+    for k in range(n):
+        u[:, k] = r.answer(k, q[:, k])
+        if k in repeated:
+            np.testing.assert_array_equal(r.answer(k, q[:, k]), u[:, k])
+    np.testing.assert_array_equal(u, offline_torques(r.common, ff, q))
+    assert r.h.spin_until(lambda: r.counter("repeated_samples") >= before + len(repeated))
+    # a resend of ours repeats a sample too when the controller's answer was only slow
+    assert r.counter("repeated_samples") <= before + len(repeated) + (r.resent - resent)
 
 
 def test_bad_input_is_rejected_and_the_last_valid_arrays_stay(rig: tuple[Rig, Any]) -> None:

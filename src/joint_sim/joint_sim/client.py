@@ -13,7 +13,7 @@ from __future__ import annotations
 import array
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -170,7 +170,10 @@ class LockstepClient(Node):
         self._truth_pos: list[list[float]] = []
         self._truth_vel: list[list[float]] = []
         self._sent: list[list[float]] = []
+        self._torque_sent: Sequence[float] = ()
         self._done: int | None = None
+        #: Samples the simulator published again (answered again, recorded once).
+        self.resent = 0
 
     # ------------------------------------------------------------------ callbacks
     def _on_motor(self, msg: JointState) -> None:
@@ -182,22 +185,32 @@ class LockstepClient(Node):
         self._answer(ns, motor)
 
     def _answer(self, ns: int, motor: list[float]) -> None:
+        if self._stamps and ns == self._stamps[-1] and motor == self._motor[-1]:
+            # the simulator resent a sample (lockstep_resend): the same command again
+            self.resent += 1
+            if self.answering:
+                self._publish_command(ns, self._torque_sent)
+            return
         i = len(self._motor)
         torque = self._law(i, motor)
+        self._torque_sent = torque
         if self.answering:
-            label = labels.label(labels.SAMPLE, round(ns / self._dt_ns))
-            if self._raw:
-                self._torque_pub.publish(cdr.serialize_float64_multiarray(label, torque))
-            else:
-                self._dim.label = label
-                self._msg.data = array.array("d", torque)
-                self._torque_pub.publish(self._msg)
+            self._publish_command(ns, torque)
         self._stamps.append(ns)
         self._motor.append(motor)
         # a deliberately malformed command (wrong length) is recorded as NaN
         self._sent.append(
             list(torque) if len(torque) == self.n_joints else [math.nan] * self.n_joints
         )
+
+    def _publish_command(self, ns: int, torque: Sequence[float]) -> None:
+        label = labels.label(labels.SAMPLE, round(ns / self._dt_ns))
+        if self._raw:
+            self._torque_pub.publish(cdr.serialize_float64_multiarray(label, list(torque)))
+        else:
+            self._dim.label = label
+            self._msg.data = array.array("d", torque)
+            self._torque_pub.publish(self._msg)
 
     def _on_load(self, msg: JointState) -> None:
         self._load.append(msg.position.tolist())

@@ -31,8 +31,12 @@ lockstep (default)
     published. Commands for any other sample are counted and ignored. After the torque of
     sample ``n_samples - 1`` the trial ends with ``trial_done``. ``lockstep_max_speed``
     (times real time, 0 = unlimited) holds sample k back until ``k dt / max_speed`` after
-    the start. If no answer comes within ``lockstep_timeout`` seconds of wall time the
-    trial is aborted (``trial_done`` carries the number of samples published).
+    the start. A motor sample unanswered for ``lockstep_resend`` seconds of wall time is
+    published again (counted as ``resent_samples``): the controller's command can be lost
+    when its writer has not matched this node's reader yet, which this node cannot see (it
+    sees its own reader matched), and the controller answers a repeated sample with the
+    command it sent. If no answer comes within ``lockstep_timeout`` the trial is aborted
+    (``trial_done`` carries the number of samples published).
 
 In both modes ``start_trial`` is refused until ``lockstep_subscribers`` readers of the
 motor encoder (and one fewer of the load encoder) and a writer of the command are
@@ -118,6 +122,7 @@ class TrialCounters(Counters):
     stranger_commands: int = 0
     late_commands: int = 0
     missing_commands: int = 0
+    resent_samples: int = 0
     overruns: int = 0
     max_lateness_s: float = 0.0
 
@@ -153,7 +158,9 @@ class JointSimNode(HilcNode):
         self._aborted = False
         self._k = 0  # samples integrated in the running trial
         self._awaited = 0  # lockstep: the sample whose answer is awaited
-        self._last_publish = time.monotonic()
+        self._last_publish = time.monotonic()  # the awaited sample, published last
+        self._awaited_since = time.monotonic()  # the awaited sample, published first
+        self._reading: Reading | None = None  # the last sample published
         self._hold = [0.0] * self.n_joints  # last valid torque
         self._applied = [0.0] * self.n_joints  # torque over the interval just integrated
         self._zero = [0.0] * self.n_joints
@@ -242,14 +249,22 @@ class JointSimNode(HilcNode):
         spin(self, executor, STOP, after=self._run_pending_trial if self.realtime else None)
 
     # ------------------------------------------------------------------ publishing
-    def _publish_sample(self, reading: Reading) -> None:
+    def _publish_sample(self, reading: Reading, motor_only: bool = False) -> None:
         """Publish sample k: the motor encoder first (the controller's round trip starts
         there), then the load encoder and the ground truth, all stamped k dt. The motor
-        sample reports the torque applied over the interval that ends at it."""
+        sample reports the torque applied over the interval that ends at it.
+        ``motor_only``: the motor sample again (lockstep resend), bit for bit the same."""
         ns = self.plant.sample_index * self._dt_ns
+        now = time.monotonic()
+        if not motor_only:
+            self._awaited_since = now
+        self._last_publish = now
+        self._reading = reading
         if self._templates is not None:
             motor_t, load_t, truth_t = self._templates
             self._pub_motor.publish(motor_t.render(ns, reading.motor.tolist(), (), self._applied))
+            if motor_only:
+                return
             self._pub_load.publish(load_t.render(ns, reading.load.tolist()))
             self._pub_truth.publish(truth_t.render(ns, *self._truth_arrays(reading)))
         else:
@@ -263,13 +278,14 @@ class JointSimNode(HilcNode):
                 if msg is self._motor_msg:
                     msg.effort = array.array("d", self._applied)
                 pub.publish(msg)
+                if motor_only:
+                    return
             g = self._truth_msg
             g.header.stamp.sec, g.header.stamp.nanosec = sec, nanosec
             pos, vel = self._truth_arrays(reading)
             g.position = array.array("d", pos)
             g.velocity = array.array("d", vel)
             self._pub_truth.publish(g)
-        self._last_publish = time.monotonic()
 
     def _truth_arrays(self, reading: Reading) -> tuple[list[float], list[float]]:
         """Ground-truth positions and velocities, ``<joint>/motor``, ``<joint>/load`` pairs."""
@@ -460,14 +476,26 @@ class JointSimNode(HilcNode):
         if not self._running:
             return
         timeout = self.sim.lockstep_timeout
-        if timeout > 0.0 and time.monotonic() - self._last_publish > timeout:
-            self.stats.missing_commands += 1
-            self._aborted = True
-            self.log.error(
-                f"no {names.TORQUE_COMMAND} answering sample {self._awaited} within {timeout:g} s: "
-                "aborting the trial"
-            )
-            self._end_trial(self._k + 1, "aborted")
+        now = time.monotonic()
+        resend = self.sim.lockstep_resend
+        if timeout <= 0.0 or now - self._awaited_since <= timeout:
+            if resend > 0.0 and now - self._last_publish > resend and self._reading is not None:
+                self.stats.resent_samples += 1
+                self._publish_sample(self._reading, motor_only=True)
+                self.log.warning(
+                    f"no {names.TORQUE_COMMAND} answering sample {self._awaited} within "
+                    f"{resend:g} s: published it again ({self.stats.resent_samples} resent "
+                    "this trial)",
+                    throttle_duration_sec=_LOG_THROTTLE_S,
+                )
+            return
+        self.stats.missing_commands += 1
+        self._aborted = True
+        self.log.error(
+            f"no {names.TORQUE_COMMAND} answering sample {self._awaited} within {timeout:g} s: "
+            "aborting the trial"
+        )
+        self._end_trial(self._k + 1, "aborted")
 
     # ------------------------------------------------------------------ realtime trial
     def _run_pending_trial(self) -> None:

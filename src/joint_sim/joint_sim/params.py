@@ -175,6 +175,14 @@ class SimParams:
         lo=0.0,
         hi=1e6,
     )
+    lockstep_resend: float = param(
+        0.5,
+        "lockstep: wall time [s] after which an unanswered motor encoder sample is published "
+        "again, and again at that interval until lockstep_timeout (0: never); the controller "
+        "answers a repeated sample with the command it sent, without stepping its state",
+        lo=0.0,
+        hi=1e6,
+    )
     lockstep_subscribers: int = param(
         1,
         "lockstep: encoder subscribers that must be matched before start_trial is accepted "

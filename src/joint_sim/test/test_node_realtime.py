@@ -56,7 +56,7 @@ def test_lockstep_start_waits_for_a_controller_and_aborts_without_answers(
     config.write_text(
         "/**:\n  ros__parameters:\n    trajectory:\n      duration: 0.5\n"
         "joint_sim:\n  ros__parameters:\n    lockstep_timeout: 0.5\n"
-        "    lockstep_max_speed: 1.0\n"
+        "    lockstep_resend: 0.2\n    lockstep_max_speed: 1.0\n"
     )
     with support.ros.running_node("joint_sim", config, tmp_path / "node.log") as node:
         # no controller yet: the start is refused (its sample 0 would be lost)
@@ -86,12 +86,15 @@ def test_lockstep_start_waits_for_a_controller_and_aborts_without_answers(
             while "missing_commands" not in client.diagnostics and time.monotonic() < end:
                 client.spin_for(0.05)
             aborted = dict(client.diagnostics)
+            resent = client.resent
             client.answering = True  # the node takes a new trial after the abort
             again = client.run_trial(np.zeros((1, 500)), timeout=60.0)
         finally:
             client.destroy_node()
     assert got.done == 1  # sample 0 was published, never answered
-    assert got.motor.shape == (1, 1)
+    assert got.motor.shape == (1, 1)  # and resent, bit for bit, every 0.2 s until 0.5 s
+    assert 1 <= resent <= 2
+    assert aborted["resent_samples"] == str(resent)
     assert 0.45 <= got.wall_time < 10.0
     assert aborted["missing_commands"] == "1"
     assert aborted["samples"] == "0"

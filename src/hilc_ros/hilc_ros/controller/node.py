@@ -17,6 +17,9 @@ Modes (``mode``):
 lockstep
     Each encoder sample is answered in its subscription callback with the torque for the
     same stamp, labeled ``sample=<k>``; the simulator waits for it before integrating.
+    The same sample again (same stamp, same positions, no arrays pending: the simulator
+    resends a sample whose answer it has not received) gets the command already sent,
+    and C does not step twice (counted as ``repeated_samples``).
 realtime
     One thread, no executor on the hot path: the loop blocks in ``rcl_wait`` on the
     encoder subscription (of the executor-less companion node ``controller_rt``; see
@@ -130,6 +133,7 @@ class ControllerCounters(Counters):
     invalid_encoder: int = 0
     rejected_next_trial: int = 0
     trials_started: int = 0
+    repeated_samples: int = 0
     # the real-time loop's
     ticks: int = 0
     overruns: int = 0
@@ -163,6 +167,9 @@ class ControllerNode(HilcNode):
         self._pending: Feedforward | None = None
         self._active_used = False
         self._last_k: int | None = None
+        # lockstep: the last sample's positions and command, for a repeated sample
+        self._last_position: Sequence[float] = ()
+        self._last_command: FloatArray = np.zeros(self.n_joints)
         self._error = np.zeros(self.n_joints)
         self._zero = np.zeros(self.n_joints)
         # the sample's buffers: the hot path allocates no array
@@ -394,8 +401,21 @@ class ControllerNode(HilcNode):
         """Answer sample k with the torque for the same stamp (no logging: hot path)."""
         self._last_sample_time = time.monotonic()
         self._watchdog_armed = True
-        self._publish_torque(self.compute(k, position), k)
+        if k == self._last_k and not self.realtime and self._repeats(position):
+            self.counters.repeated_samples += 1
+            self._publish_torque(self._last_command, k)
+            return
+        u = self.compute(k, position)
+        self._last_position, self._last_command = position, u
+        self._publish_torque(u, k)
         self.counters.answered += 1
+
+    def _repeats(self, position: Sequence[float]) -> bool:
+        """Whether sample ``_last_k`` with these positions is the last one again.
+
+        A new trial of one sample would repeat sample 0 too: it has arrays pending.
+        """
+        return self._pending is None and np.array_equal(position, self._last_position)
 
     def _publish_torque(self, torque: FloatArray, sample: int | None) -> None:
         """Publish a command labelled with the answered encoder sample (None: plain) and

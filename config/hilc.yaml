@@ -47,7 +47,7 @@ joint_sim:
     substeps: 4                        # ETD2 substeps per 1 ms sample (error < 1 % of a count)
     invalid_torque_policy: hold        # hold | zero, on NaN/inf/wrong-length commands
     lockstep_timeout: 5.0              # s of wall time without an answer: abort the trial
-    lockstep_resend: 0.5               # s without an answer: publish the motor sample again
+    lockstep_resend: 1.0               # s without an answer: publish the motor sample again
     lockstep_subscribers: 1            # readers matched before a lockstep start (2 with a recorder)
     lockstep_max_speed: 0.0            # lockstep pace cap, x real time (0: as fast as answered)
     torque_limit: [5.0]                # N m, |u| <= limit [E]

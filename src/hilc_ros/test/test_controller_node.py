@@ -51,7 +51,7 @@ DURATION = 0.5
 WATCHDOG = 0.3
 #: Resend an unanswered sample after this long [s], as joint_sim's ``lockstep_resend``:
 #: the controller's first answers can be lost before its writer matched our reader.
-RESEND = 0.5
+RESEND = 1.0
 
 
 def offline_torques(common: CommonParams, ff: Feedforward, motor: np.ndarray) -> np.ndarray:

@@ -176,7 +176,7 @@ class SimParams:
         hi=1e6,
     )
     lockstep_resend: float = param(
-        0.5,
+        1.0,
         "lockstep: wall time [s] after which an unanswered motor encoder sample is published "
         "again, and again at that interval until lockstep_timeout (0: never); the controller "
         "answers a repeated sample with the command it sent, without stepping its state",

@@ -30,7 +30,6 @@ Run alone: ``.venv/bin/python bench/bench_identify.py [--quick] [--out FILE]``.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import time
@@ -39,7 +38,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_ros import run_alone, work_dir
+from bench_ros import work_dir
 from bench_simulator import CONFIG
 from hilc_core.controller import FeedbackController
 from hilc_core.identification import (
@@ -51,6 +50,7 @@ from hilc_core.identification import (
 )
 from hilc_core.params import ModelParams
 from hilc_core.runner import LinearPlant, Plant, run_trial
+from hilc_experiment.bench import bench_parser, run_alone
 from hilc_experiment.config import HilcConfig
 from hilc_experiment.experiment import case_config
 from hilc_experiment.identify import identified_model
@@ -284,11 +284,7 @@ def _print(results: dict[str, Any]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--out", type=Path, default=Path("bench/identify.json"))
-    parser.add_argument("--keep-dir", type=Path, default=None, help="keep the runs under this")
-    args = parser.parse_args(argv)
+    args = bench_parser(__doc__, Path("bench/identify.json")).parse_args(argv)
     results = run_alone(run, args.quick, args.out, args.keep_dir)
     _print(results)
     return 0

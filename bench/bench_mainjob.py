@@ -26,7 +26,6 @@ Run alone: ``.venv/bin/python bench/bench_mainjob.py [--quick] [--out FILE]``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -37,8 +36,9 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from bench_ros import peak_rss_kib, ros_env, run_alone, work_dir
+from bench_ros import peak_rss_kib, ros_env, work_dir
 from bench_simulator import CONFIG, config_data
+from hilc_experiment.bench import bench_parser, run_alone
 
 #: Learning iterations of a quick run (the configuration's, 10, otherwise).
 QUICK_ITERATIONS = 1
@@ -259,11 +259,7 @@ def compare_modes(lockstep: Path, realtime: Path) -> dict[str, Any]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--out", type=Path, default=Path("bench/mainjob.json"))
-    parser.add_argument("--keep-dir", type=Path, default=None, help="keep runs under this")
-    args = parser.parse_args(argv)
+    args = bench_parser(__doc__, Path("bench/mainjob.json")).parse_args(argv)
     results = run_alone(run, args.quick, args.out, args.keep_dir)
     for mode in ("experiment", "realtime"):
         e = results[mode]

@@ -38,7 +38,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from bench_ros import run_alone, work_dir
+from bench_ros import work_dir
+from hilc_experiment.bench import bench_parser, run_alone
 from hilc_ros.protocol import configure_ros_network, names
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -224,10 +225,7 @@ def run(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI: the benchmark, or the orchestrator's role."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="one repeat, fewer trials")
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "multihost.json")
-    parser.add_argument("--keep-dir", type=Path, default=None, help="keep logs and runs here")
+    parser = bench_parser(__doc__, ROOT / "bench" / "multihost.json")
     parser.add_argument("--role", choices=("orchestrate",), default=None)
     parser.add_argument("--run-dir", default="")
     parser.add_argument("--config", default="")

@@ -32,7 +32,6 @@ Run alone: ``.venv/bin/python bench/bench_realtime.py [--quick] [--out FILE]``.
 
 from __future__ import annotations
 
-import argparse
 import os
 import signal
 import sys
@@ -42,8 +41,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_ros import Driver, node, ros_env, run_alone, script, set_params, work_dir, write_params
+from bench_ros import (
+    Driver,
+    node,
+    ros_env,
+    script,
+    set_params,
+    work_dir,
+    write_params,
+)
 from bench_simulator import config_data, scenario
+from hilc_experiment.bench import bench_parser, run_alone
 from hilc_experiment.orchestrate import NodeProcess, stop_processes
 from hilc_ros.protocol.network import configure_ros_network
 from numpy.typing import NDArray
@@ -385,9 +393,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """CLI: the benchmark, or one of its child processes (``--role``)."""
     args_in = list(sys.argv[1:] if argv is None else argv)
     own = args_in[: args_in.index("--ros-args")] if "--ros-args" in args_in else args_in
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--out", type=Path, default=Path("bench/realtime.json"))
+    parser = bench_parser(__doc__, Path("bench/realtime.json"))
     parser.add_argument(
         "--role", choices=("bench", "controller", "timer", "floor"), default="bench"
     )
@@ -395,7 +401,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--ticks-out", type=Path, help="controller role: its tick times")
     parser.add_argument("--floor-out", type=Path, help="floor role: its ticks")
     parser.add_argument("--duration", type=float, default=DURATION_S)
-    parser.add_argument("--keep-dir", type=Path, default=None, help="keep logs under this")
     args = parser.parse_args(own)
     if args.role == "controller":
         return controller_role(args.ticks_out, args_in[len(own) :])

@@ -29,7 +29,6 @@ lists the nodes of a domain (``--role probe``, :func:`foreign_nodes`).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import dataclasses
 import json
@@ -46,8 +45,9 @@ from typing import Any
 import yaml
 from bench_simulator import config_data, scenario, summary
 from hilc_core.ilc import Feedforward
+from hilc_experiment.bench import bench_parser, run_alone
 from hilc_experiment.orchestrate import NodeProcess, stop_processes
-from hilc_ros.protocol.network import configure_ros_network, session_domain_id
+from hilc_ros.protocol.network import configure_ros_network
 from joint_sim.params import SimParams
 
 #: Topics of the baseline pair (outside the hilc graph's names).
@@ -66,20 +66,6 @@ RETRY_S = 0.05
 
 
 # ---------------------------------------------------------------------------- processes
-def run_alone(
-    run: Callable[..., dict[str, Any]], quick: bool, out: Path, keep_dir: Path | None
-) -> dict[str, Any]:
-    """A benchmark script run by itself: its own domain (unless ROS_DOMAIN_ID is set),
-    ``run(quick, workdir=keep_dir)``, the results as JSON to ``out``; the results."""
-    if not os.environ.get("ROS_DOMAIN_ID"):
-        configure_ros_network(domain_id=session_domain_id())
-    configure_ros_network()
-    results = run(quick, workdir=keep_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2) + "\n")
-    return results
-
-
 def ros_env(log_dir: Path) -> dict[str, str]:
     """The environment of a child ROS process: DDS on loopback, the domain of this run.
 
@@ -701,13 +687,10 @@ def _one_trial(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """CLI: the benchmark, or one of the baseline's processes (``--role``)."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--out", type=Path, default=Path("bench/ros.json"))
+    parser = bench_parser(__doc__, Path("bench/ros.json"))
     parser.add_argument("--role", choices=("bench", "echo", "ping", "probe"), default="bench")
     parser.add_argument("--wait", type=float, default=3.0, help="probe: seconds to listen")
     parser.add_argument("--rounds", type=int, default=ROUND_TRIPS)
-    parser.add_argument("--keep-dir", type=Path, default=None, help="keep logs under this")
     args = parser.parse_args(argv)
     if args.role == "echo":
         return echo_role()

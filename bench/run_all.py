@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import importlib.metadata
 import json
 import os
 import platform
@@ -58,6 +57,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from hilc_experiment.bench import package_versions
 from hilc_ros.protocol.network import TEST_DOMAIN_IDS, configure_ros_network, session_domain_id
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -148,17 +148,6 @@ def _cpu_model() -> str:
     except OSError:
         pass
     return platform.processor()
-
-
-def _versions() -> dict[str, str]:
-    names = ("numpy", "scipy", "control", "ros-jazzy-rclpy", "hilc_core", "joint_sim", "hilc_ros")
-    out = {}
-    for name in names:
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
 
 
 # ---------------------------------------------------------------------------- sections
@@ -596,7 +585,7 @@ def main(argv: list[str] | None = None) -> int:
             "platform": platform.platform(),
             "load_average_start": list(os.getloadavg()),
         },
-        "package_versions": _versions(),
+        "package_versions": package_versions(),
         "sections": {},
         "errors": {},
     }

@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 from hilc_core.config import ConfigError
 from hilc_ros.framework.cli import EXIT_CONFIG, EXIT_FAILURE, OneLineParser, fail
+from hilc_ros.protocol.network import configure_ros_network
 
 from .orchestrate.processes import RunError
 
@@ -71,7 +72,8 @@ def run_tool(
     body: Callable[[], int | None],
     data_errors: tuple[type[Exception], ...] = (),
 ) -> int:
-    """Run a tool's ``body``; its exit code, every expected failure one line on stderr.
+    """Run a tool's ``body`` with DDS kept on loopback; its exit code, every expected
+    failure one line on stderr.
 
     Parameters
     ----------
@@ -83,6 +85,8 @@ def run_tool(
         Errors that mean bad input data (a bag that cannot be used): exit code 2, as a
         bad configuration.
     """
+    # Before the body: it may start DDS, and what it spawns inherits the environment.
+    configure_ros_network()
     try:
         return body() or 0
     except ConfigError as exc:

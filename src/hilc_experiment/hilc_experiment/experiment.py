@@ -20,10 +20,8 @@ which the integration tests check).
 from __future__ import annotations
 
 import dataclasses
-import importlib.metadata
 import json
 import os
-import platform
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -42,11 +40,12 @@ from hilc_core.params import CommonParams, ModelParams
 from hilc_core.runner import run_setting
 from hilc_core.trajectory import plan
 from hilc_ros.bag import BagError
-from hilc_ros.protocol import configure_ros_network, names
+from hilc_ros.protocol import names
 from joint_sim.params import SimParams
 from joint_sim.plant import JointSimulator
 
 from . import report
+from .bench import package_versions
 from .config import HilcConfig, ModelErrorParams, default_config_path
 from .orchestrate import RunError
 from .report import Floor, SettingSeries
@@ -184,30 +183,6 @@ def _read_bags(bags: Sequence[Path], common: CommonParams) -> list[Recorded]:
         rec = read_trial(path, common.n_joints, common.n_samples, common.dt, expected_trial_id=i)
         out.append(Recorded(rec.data, rec.true_load, rec.quality.counts(), str(path)))
     return out
-
-
-def _package_versions() -> dict[str, str]:
-    names = (
-        "numpy",
-        "scipy",
-        "control",
-        "rosbags",
-        "matplotlib",
-        "pyyaml",
-        "ros-jazzy-rclpy",
-        "hilc_core",
-        "joint_sim",
-        "hilc_ros",
-        "hilc_experiment",
-    )
-    versions = {}
-    for name in names:
-        try:
-            versions[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            versions[name] = "not installed"
-    versions["python"] = platform.python_version()
-    return versions
 
 
 #: The sweep's worst RMS is taken from this iteration on (the learning transient is over).
@@ -527,7 +502,7 @@ def run_experiment(
         }
         for v, a in analyses.items()
     }
-    results["package_versions"] = _package_versions()
+    results["package_versions"] = package_versions()
     results["wall_time_s"] = time.monotonic() - start
     results["complete"] = not failures(results)
     _write_report(out, results, all_series, common, floor, analyses)
@@ -669,7 +644,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         "recorder and the learner here (docs/DEPLOYMENT.md)",
     )
     args = parser.parse_args(argv)
-    configure_ros_network()
 
     def body() -> int:
         results = run_experiment(

@@ -61,7 +61,7 @@ from hilc_core.models import joint_models
 from hilc_core.params import ModelParams
 from hilc_core.types import FloatArray
 from hilc_ros.bag import KEY_DT, KEY_JOINT_NAMES, KEY_N_SAMPLES, BagError, read_metadata, read_trial
-from hilc_ros.protocol import configure_ros_network, names, pack_feedforward
+from hilc_ros.protocol import names, pack_feedforward
 from hilc_ros.protocol.qos import topic_profile
 from matplotlib.figure import Figure
 
@@ -614,7 +614,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             help="a parameter file whose joint_sim plant is the truth (simulation only)",
         )
     args = parser.parse_args(argv)
-    configure_ros_network()
 
     def body() -> None:
         config = _config(args.config)

@@ -410,8 +410,8 @@ def test_node_refuses_bad_bags_keeps_state_and_keeps_running(
     assert codes["learner"] == (0, "SIGINT"), node.log_tail()
 
 
-def test_invalid_learner_parameter_exits_naming_it(tmp_path: Path, support: Any) -> None:
-    params = support.graph.learner_config(tmp_path / "cfg", tmp_path / "state", ilc={"q_order": 0})
+def _learner_refuses(params: Path) -> subprocess.CompletedProcess[str]:
+    """Start the learner node with ``params``; it must exit with the configuration code."""
     out = subprocess.run(
         [str(find_executable("learner")), "--ros-args", "--params-file", str(params)],
         capture_output=True,
@@ -420,6 +420,12 @@ def test_invalid_learner_parameter_exits_naming_it(tmp_path: Path, support: Any)
         env=_env(),
     )
     assert out.returncode == 2, out.stdout + out.stderr
+    return out
+
+
+def test_invalid_learner_parameter_exits_naming_it(tmp_path: Path, support: Any) -> None:
+    params = support.graph.learner_config(tmp_path / "cfg", tmp_path / "state", ilc={"q_order": 0})
+    out = _learner_refuses(params)
     assert "ilc.q_order" in out.stderr
     assert "expected an integer in [1, 12], got 0" in out.stderr
 
@@ -430,14 +436,7 @@ def test_state_of_another_setting_makes_the_node_exit(
     state_dir = tmp_path / "state"
     shutil.copytree(shared_run.summary.state_dir, state_dir)
     params = support.graph.learner_config(tmp_path / "cfg", state_dir, ilc={"setting": "refilc_l"})
-    out = subprocess.run(
-        [str(find_executable("learner")), "--ros-args", "--params-file", str(params)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env=_env(),
-    )
-    assert out.returncode == 2, out.stdout + out.stderr
+    out = _learner_refuses(params)
     assert "learned under another configuration" in out.stderr
     assert "refilc_l+trqilc_l" in out.stderr  # the setting the state was learned with
 

@@ -47,7 +47,7 @@ from hilc_core.config import ConfigError
 from hilc_core.ilc import parse_setting
 from hilc_core.metrics import TrialMetrics
 from hilc_ros.learner.state import DEFAULT_METRICS_FILE, config_hash, load_state, read_metrics
-from hilc_ros.protocol import configure_ros_network, names
+from hilc_ros.protocol import names
 
 from ..config import HilcConfig, default_config_path
 from .driver import DEFAULT_TIMEOUT_S, Orchestrator, write_summary
@@ -661,7 +661,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="longest wait for a step [s]",
     )
     args = parser.parse_args(argv)
-    configure_ros_network()
 
     def body() -> int:
         from .hosts import node_command, parse_nodes

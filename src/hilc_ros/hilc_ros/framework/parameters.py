@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import difflib
 import sys
-from collections.abc import Iterable, Mapping
-from typing import Any
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, TypeVar
 
 from hilc_core.config import ConfigError, ParamSpec, flatten, from_params, parameter_specs
 from hilc_core.params import CommonParams, node_config
@@ -22,6 +22,8 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.node import Node
 
 from .spec import FrameworkParams, NodeSpec
+
+_Number = TypeVar("_Number", int, float)
 
 _INT64_MAX = 2**63 - 1
 _DOUBLE_MAX = sys.float_info.max
@@ -56,22 +58,21 @@ def descriptor(spec: ParamSpec, *, final: bool) -> ParameterDescriptor:
     if spec.lo is None and spec.hi is None:
         return d
     if spec.kind.startswith("int"):
-        d.integer_range = [
-            IntegerRange(
-                from_value=int(spec.lo) if spec.lo is not None else -_INT64_MAX,
-                to_value=int(spec.hi) if spec.hi is not None else _INT64_MAX,
-                step=0,
-            )
-        ]
+        ilo, ihi = _range(spec, int, _INT64_MAX)
+        d.integer_range = [IntegerRange(from_value=ilo, to_value=ihi, step=0)]
     elif spec.kind.startswith("float"):
-        d.floating_point_range = [
-            FloatingPointRange(
-                from_value=float(spec.lo) if spec.lo is not None else -_DOUBLE_MAX,
-                to_value=float(spec.hi) if spec.hi is not None else _DOUBLE_MAX,
-                step=0.0,
-            )
-        ]
+        flo, fhi = _range(spec, float, _DOUBLE_MAX)
+        d.floating_point_range = [FloatingPointRange(from_value=flo, to_value=fhi, step=0.0)]
     return d
+
+
+def _range(
+    spec: ParamSpec, kind: Callable[[float], _Number], extreme: _Number
+) -> tuple[_Number, _Number]:
+    """``spec``'s bounds in ``kind``, a missing side replaced by -``extreme`` or ``extreme``."""
+    lo = kind(spec.lo) if spec.lo is not None else -extreme
+    hi = kind(spec.hi) if spec.hi is not None else extreme
+    return lo, hi
 
 
 def _ros_default(spec: ParamSpec) -> Any:

@@ -20,6 +20,8 @@ KeyboardInterrupt and ExternalShutdownException, destroy, try_shutdown.
 
 from __future__ import annotations
 
+import faulthandler
+import os
 import signal
 import sys
 import threading
@@ -48,6 +50,9 @@ _RCLError: type[Exception] = _rclpy.RCLError
 #: Set by SIGINT and SIGTERM: the node's loops end, and the process shuts down cleanly.
 STOP = threading.Event()
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = cli.EXIT_OK, cli.EXIT_FAILURE, cli.EXIT_CONFIG
+#: Longest time a node process may take from the end of its spin to its exit [s]: well
+#: inside the orchestrator's SIGINT grace (``hilc_experiment.orchestrate.STOP_GRACE_S``).
+TEARDOWN_DEADLINE_S = 6.0
 
 
 class HilcNode(LifecycleNode):
@@ -184,7 +189,25 @@ def main(node_class: type[HilcNode], argv: Sequence[str] | None = None) -> int:
     otherwise. SIGINT and SIGTERM (what an orchestrator sends) stop the node cleanly.
     An invalid configuration (a bad parameter file, an unknown or out-of-range parameter,
     a state it cannot use) is one line on stderr and exit code 2; no traceback.
+
+    As a console script (``argv`` None) the process ends here, once stdout and stderr are
+    flushed (``os._exit``): by then the node has released all it holds (its bags closed,
+    the node destroyed, rclpy shut down), and what would follow, the interpreter's and the
+    C++ libraries' exit-time teardown, once kept a recorder alive 10 s after SIGINT in a
+    suite run (SIGTERM then found the default handler that teardown restores and killed
+    it, failing the run). The teardown before it has a deadline too
+    (:data:`TEARDOWN_DEADLINE_S`): past it, every thread's traceback goes to stderr and
+    the process exits with code 1.
     """
+    code = _life(node_class, argv)
+    if argv is None:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
+def _life(node_class: type[HilcNode], argv: Sequence[str] | None) -> int:
     spec = node_class.SPEC
     args = list(sys.argv[1:] if argv is None else argv)
     try:
@@ -222,10 +245,13 @@ def main(node_class: type[HilcNode], argv: Sequence[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if argv is None:  # a process of its own: a hang below must not outlive the deadline
+            faulthandler.dump_traceback_later(TEARDOWN_DEADLINE_S, exit=True)
         if node is not None:
             node.close()
             node.destroy_node()
         try_shutdown()
+        faulthandler.cancel_dump_traceback_later()
     return code
 
 
@@ -234,4 +260,12 @@ def _rcl_cause(exc: Exception) -> str:
     return str(exc).split(", at /", 1)[0]
 
 
-__all__ = ["EXIT_CONFIG", "EXIT_FAILURE", "EXIT_OK", "STOP", "HilcNode", "main"]
+__all__ = [
+    "EXIT_CONFIG",
+    "EXIT_FAILURE",
+    "EXIT_OK",
+    "STOP",
+    "TEARDOWN_DEADLINE_S",
+    "HilcNode",
+    "main",
+]

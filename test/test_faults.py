@@ -26,6 +26,9 @@ import numpy as np
 import pytest
 import yaml
 
+# Every test here runs real processes or rclpy nodes.
+pytestmark = pytest.mark.ros
+
 ITERATIONS = 1
 #: Longest wait for one step of the tests' own polling [s] (a loaded 2-core machine).
 WAIT_S = 90.0
@@ -156,7 +159,6 @@ def _interrupt(
 
 
 @pytest.mark.slow
-@pytest.mark.ros
 @pytest.mark.timeout(900)
 def test_sigkill_of_each_node_and_of_run_trials_then_resume_is_bit_identical(
     reference: Path, support: Any, tmp_path: Path
@@ -202,7 +204,6 @@ def test_sigkill_of_each_node_and_of_run_trials_then_resume_is_bit_identical(
 
 
 @pytest.mark.slow
-@pytest.mark.ros
 @pytest.mark.timeout(600)
 def test_a_full_disk_while_a_bag_is_written_then_resume(
     reference: Path, support: Any, tmp_path: Path
@@ -240,7 +241,6 @@ def test_a_full_disk_while_a_bag_is_written_then_resume(
 
 
 @pytest.mark.slow
-@pytest.mark.ros
 def test_every_message_of_a_live_bag_decodes_in_every_reader(reference: Path) -> None:
     """rosbags' typestore, rclpy and (if installed) mcap_ros2; metadata as rosbag2 writes it."""
     from hilc_ros.bag import read_metadata
@@ -286,7 +286,6 @@ def test_every_message_of_a_live_bag_decodes_in_every_reader(reference: Path) ->
         assert sum(1 for _ in read_ros2_messages(str(bag / f"{bag.name}.mcap"))) == decoded
 
 
-@pytest.mark.ros
 @pytest.mark.parametrize("events", [True, False], ids=["EventsExecutor", "SingleThreaded"])
 def test_a_callback_that_raises_costs_its_message_only(ros_context: Any, events: bool) -> None:
     """The recorder's callbacks are guarded and spun as every hilc node is: a burst of
@@ -323,7 +322,6 @@ def test_a_callback_that_raises_costs_its_message_only(ros_context: Any, events:
 
 
 @pytest.mark.slow
-@pytest.mark.ros
 @pytest.mark.timeout(600)
 def test_experiment_killed_mid_setting_keeps_what_it_measured_and_resumes(
     support: Any, tmp_path: Path

@@ -24,6 +24,7 @@ from hilc_core import (
     FeedbackParams,
     ILCParams,
     JointModels,
+    Learner,
     LinearPlant,
     LTIController,
     ModelParams,
@@ -60,6 +61,13 @@ def _smooth_move(t: np.ndarray, t0: float, length: float) -> np.ndarray:
     """A septic rest-to-rest polynomial from 0 to 1 (zero derivatives up to the third)."""
     x = np.clip((t - t0) / length, 0.0, 1.0)
     return np.asarray(x**4 * (35 - 84 * x + 70 * x**2 - 20 * x**3))
+
+
+def _double_mass_learner(q_cutoff_hz: float = 5.0) -> Learner:
+    """RefILC(L) on the double mass at 20 ms, learning a 2 s move that starts at 1 s."""
+    t = np.arange(0.0, 4.0, DT_DM)
+    ilc = ILCParams(setting="refilc_l", q_cutoff_hz=q_cutoff_hz, start_ramp=0.5)
+    return make_learner(COMMON_DM, ilc, reference=_smooth_move(t, 1.0, 2.0))
 
 
 # ------------------------------------------------------------------ models
@@ -277,12 +285,7 @@ def test_cutoff_at_or_above_nyquist_is_a_clear_error() -> None:
 
 def test_cutoff_above_half_nyquist_is_checked_at_nyquist() -> None:
     """The issue's crash (12.6 Hz at 20 ms): now a learner, judged at Nyquist."""
-    t = np.arange(0.0, 4.0, DT_DM)
-    learner = make_learner(
-        COMMON_DM,
-        ILCParams(setting="refilc_l", q_cutoff_hz=12.6, start_ramp=0.5),
-        reference=_smooth_move(t, 1.0, 2.0),
-    )
+    learner = _double_mass_learner(q_cutoff_hz=12.6)
     assert learner.qr.cutoff_hz == 12.6
 
 
@@ -413,12 +416,7 @@ def test_smooth_references_raise_no_warning() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         make_learner(COMMON, ILCParams())
-        t = np.arange(0.0, 4.0, DT_DM)
-        make_learner(
-            COMMON_DM,
-            ILCParams(setting="refilc_l", q_cutoff_hz=5.0, start_ramp=0.5),
-            reference=_smooth_move(t, 1.0, 2.0),
-        )
+        _double_mass_learner()
 
 
 # ------------------------------------------------------------------ saturation
@@ -426,12 +424,7 @@ def test_smooth_references_raise_no_warning() -> None:
 
 def test_saturation_is_counted_and_warned_once() -> None:
     """A limit below the move's torque: counts per trial in the metrics, one warning."""
-    t = np.arange(0.0, 4.0, DT_DM)
-    learner = make_learner(
-        COMMON_DM,
-        ILCParams(setting="refilc_l", q_cutoff_hz=5.0, start_ramp=0.5),
-        reference=_smooth_move(t, 1.0, 2.0),
-    )
+    learner = _double_mass_learner()
     s = ct.tf("s")
     controller = LTIController((10 + 10 / s) * (s + 1) / (0.02 * s + 1), DT_DM, limit=2.0)
     with pytest.warns(SaturationWarning) as record:

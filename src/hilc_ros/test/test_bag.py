@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import re
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ from hilc_ros.protocol import cdr, dt_ns, names, qos
 N = 200
 DT = 0.001
 NAMES = ("joint1",)
+PERIOD = dt_ns(DT)
 
 
 def _trial(
@@ -50,6 +52,34 @@ def _write(path: Path, **kwargs: Any) -> tuple[Path, TrialData, Feedforward]:
     data, ff, (tm, tl) = _trial()
     write_trial(path, data, ff, DT, NAMES, true_motor=tm, true_load=tl, **kwargs)
     return path, data, ff
+
+
+def _bag_with(
+    path: Path,
+    ff: Feedforward,
+    data: TrialData | None = None,
+    *,
+    labeled: bool = True,
+    extra: Sequence[tuple[str, int, bytes]] = (),
+) -> Path:
+    """A bag of trial 5 written message by message: its arrays, then (given ``data``)
+    every sample's encoder readings and command, labeled ``sample=k`` or not, then the
+    ``extra`` messages (topic, stamp [ns], CDR)."""
+    writer = bag.TrialBagWriter(path, bag.trial_custom_data(5, DT, N, NAMES), n_samples=N)
+    writer.write(names.NEXT_TRIAL, 0, bag.feedforward_cdr(ff))
+    if data is not None:
+        for k in range(N):
+            for topic, values in (
+                (names.MOTOR_ENCODER, data.motor),
+                (names.LOAD_ENCODER, data.load),
+            ):
+                writer.write(topic, k * PERIOD, bag.encoder_cdr(k, values[:, k], NAMES, PERIOD))
+            label = k if labeled else None
+            writer.write(names.TORQUE_COMMAND, k * PERIOD, bag.torque_cdr(label, data.torque[:, k]))
+    for topic, stamp, raw in extra:
+        writer.write(topic, stamp, raw)
+    writer.close()
+    return path
 
 
 def _digest(directory: Path) -> dict[str, tuple[str, int]]:
@@ -258,16 +288,8 @@ def test_duplicates_equal_are_reported_different_are_refused(tmp_path: Path) -> 
     # The same sample twice with different values: which one is right is unknown.
     other = tmp_path / "other"
     data, ff, _truth = _trial()
-    custom = bag.trial_custom_data(5, DT, N, NAMES)
-    writer = bag.TrialBagWriter(other, custom, n_samples=N)
-    period = dt_ns(DT)
-    writer.write(names.NEXT_TRIAL, 0, bag.feedforward_cdr(ff))
-    for k in range(N):
-        for topic, values in ((names.MOTOR_ENCODER, data.motor), (names.LOAD_ENCODER, data.load)):
-            writer.write(topic, k * period, bag.encoder_cdr(k, values[:, k], NAMES, period))
-        writer.write(names.TORQUE_COMMAND, k * period, bag.torque_cdr(k, data.torque[:, k]))
-    writer.write(names.MOTOR_ENCODER, 3 * period, bag.encoder_cdr(3, [99.0], NAMES, period))
-    writer.close()
+    twice_different = (names.MOTOR_ENCODER, 3 * PERIOD, bag.encoder_cdr(3, [99.0], NAMES, PERIOD))
+    _bag_with(other, ff, data, extra=[twice_different])
     with pytest.raises(BagError, match=r"motor_encoder sample 3 is recorded twice with different"):
         read_trial(other, 1, N, DT)
 
@@ -300,11 +322,8 @@ def test_arrays_of_the_wrong_length(tmp_path: Path) -> None:
         read_trial(tmp_path / "c", 1, N + 1, DT)
     # An encoder message with two positions in a one-joint trial.
     other = tmp_path / "d"
-    writer = bag.TrialBagWriter(other, bag.trial_custom_data(5, DT, N, NAMES), n_samples=N)
-    period = dt_ns(DT)
-    writer.write(names.NEXT_TRIAL, 0, bag.feedforward_cdr(ff))
-    writer.write(names.MOTOR_ENCODER, 0, bag.encoder_cdr(0, [1.0, 2.0], ("a", "b"), period))
-    writer.close()
+    two = (names.MOTOR_ENCODER, 0, bag.encoder_cdr(0, [1.0, 2.0], ("a", "b"), PERIOD))
+    _bag_with(other, ff, extra=[two])
     with pytest.raises(BagError, match=r"motor_encoder sample 0: expected 1 value\(s\), got 2"):
         read_trial(other, 1, N, DT)
 
@@ -338,27 +357,14 @@ def test_storage_file_cut_short_is_a_bag_error(tmp_path: Path) -> None:
 def test_unlabeled_torque_commands_are_counted_not_aligned(tmp_path: Path) -> None:
     data, ff, _truth = _trial()
     path = tmp_path / "b"
-    writer = bag.TrialBagWriter(path, bag.trial_custom_data(5, DT, N, NAMES), n_samples=N)
-    period = dt_ns(DT)
-    writer.write(names.NEXT_TRIAL, 0, bag.feedforward_cdr(ff))
-    for k in range(N):
-        for topic, values in ((names.MOTOR_ENCODER, data.motor), (names.LOAD_ENCODER, data.load)):
-            writer.write(topic, k * period, bag.encoder_cdr(k, values[:, k], NAMES, period))
-        writer.write(names.TORQUE_COMMAND, k * period, bag.torque_cdr(k, data.torque[:, k]))
-    writer.write(names.TORQUE_COMMAND, (N - 1) * period, bag.torque_cdr(None, [0.0]))  # watchdog
-    writer.close()
+    watchdog = (names.TORQUE_COMMAND, (N - 1) * PERIOD, bag.torque_cdr(None, [0.0]))
+    _bag_with(path, ff, data, extra=[watchdog])
     rec = read_trial(path, 1, N, DT)
     np.testing.assert_array_equal(rec.data.torque, data.torque)
     assert rec.alignment[names.TORQUE_COMMAND].unlabeled == 1
     # Only unlabeled commands (a real-time bag): they cannot be aligned.
     only = tmp_path / "rt"
-    writer = bag.TrialBagWriter(only, bag.trial_custom_data(5, DT, N, NAMES), n_samples=N)
-    writer.write(names.NEXT_TRIAL, 0, bag.feedforward_cdr(ff))
-    for k in range(N):
-        for topic, values in ((names.MOTOR_ENCODER, data.motor), (names.LOAD_ENCODER, data.load)):
-            writer.write(topic, k * period, bag.encoder_cdr(k, values[:, k], NAMES, period))
-        writer.write(names.TORQUE_COMMAND, k * period, bag.torque_cdr(None, data.torque[:, k]))
-    writer.close()
+    _bag_with(only, ff, data, labeled=False)
     with pytest.raises(BagError, match=r"carries a 'sample=<k>' label"):
         read_trial(only, 1, N, DT)
 

@@ -178,6 +178,13 @@ class Rig:
         assert self.h.spin_until(lambda: ff.trial_id in self.armed)
         assert self.h.spin_until(lambda: self.diag("pending_trial") == str(ff.trial_id))
 
+    def arm(self, trial_id: int, seed: int, **kwargs: Any) -> tuple[Feedforward, np.ndarray]:
+        """Send a trial's random arrays (:func:`arrays`, ``seed``); them, and the encoder
+        positions of a trial run with them (:func:`positions`, ``seed + 1``)."""
+        ff = arrays(trial_id, self.common.n_samples, seed=seed, **kwargs)
+        self.send_arrays(ff)
+        return ff, positions(ff, seed=seed + 1)
+
     def send_bad_arrays(self, msg: Any) -> None:
         """Publish an invalid next_trial and wait until the controller counted it."""
         before = self.counter("rejected_next_trial")
@@ -307,9 +314,7 @@ def test_a_repeated_sample_gets_the_same_command_and_c_steps_once(rig: tuple[Rig
     already sent; the trial's commands stay the offline ones."""
     r, _proc = rig
     n = r.common.n_samples
-    ff = arrays(41, n, seed=11)
-    q = positions(ff, seed=12)
-    r.send_arrays(ff)
+    ff, q = r.arm(41, seed=11)
     before, resent = r.counter("repeated_samples"), r.resent
     repeated = (0, 1, n // 2, n - 1)
     u = np.empty_like(q)
@@ -328,9 +333,7 @@ def test_bad_input_is_rejected_and_the_last_valid_arrays_stay(rig: tuple[Rig, An
 
     r, proc = rig
     n = r.common.n_samples
-    c = arrays(21, n, seed=6)
-    r.send_arrays(c)
-    q = positions(c, seed=7)
+    c, q = r.arm(21, seed=6)
     np.testing.assert_array_equal(r.run_trial(q), offline_torques(r.common, c, q))
     # Wrong joint count, wrong sample count, NaN: each rejected, c stays in use.
     two_joints = Feedforward(22, np.zeros((2, n)), np.zeros((2, n)))
@@ -368,10 +371,7 @@ def test_bad_input_is_rejected_and_the_last_valid_arrays_stay(rig: tuple[Rig, An
 
 def test_watchdog_commands_zero_once_unlabeled(rig: tuple[Rig, Any]) -> None:
     r, _proc = rig
-    n = r.common.n_samples
-    ff = arrays(31, n, seed=9)
-    r.send_arrays(ff)
-    q = positions(ff, seed=10)
+    _ff, q = r.arm(31, seed=9)
     before = r.counter("watchdog_zero")
     for k in range(20):
         assert r.answer(k, q[:, k]).tolist() != [0.0]
@@ -404,9 +404,7 @@ def test_lti_controller_from_yaml_is_the_offline_object(tmp_path: Path, support:
         r = Rig(h, common, node_name="/lti/controller")
         assert r.wait_ready(), f"controller did not come up:\n{proc.log()}"
         n = common.n_samples
-        ff = arrays(21, n, seed=6, spikes=False)
-        q = positions(ff, seed=7)
-        r.send_arrays(ff)
+        ff, q = r.arm(21, seed=6, spikes=False)
         u = r.run_trial(q)
     finally:
         h.close()

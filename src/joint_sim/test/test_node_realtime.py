@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from joint_sim.client import LockstepClient
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -18,14 +19,19 @@ from std_srvs.srv import Trigger
 pytestmark = pytest.mark.ros
 
 
+def _half_second_trials(path: Path, **joint_sim: Any) -> Path:
+    """A parameter file of 0.5 s trials with ``joint_sim``'s parameters as given (the rest
+    are the nodes' defaults)."""
+    common = {"trajectory": {"duration": 0.5}}
+    sections = {"/**": {"ros__parameters": common}, "joint_sim": {"ros__parameters": joint_sim}}
+    path.write_text(yaml.safe_dump(sections))
+    return path
+
+
 def test_realtime_mode_paces_the_trial_and_stops_on_sigterm(
     tmp_path: Path, ros_context: Context, support: Any
 ) -> None:
-    config = tmp_path / "rt.yaml"
-    config.write_text(
-        "/**:\n  ros__parameters:\n    trajectory:\n      duration: 0.5\n"
-        "joint_sim:\n  ros__parameters:\n    mode: realtime\n"
-    )
+    config = _half_second_trials(tmp_path / "rt.yaml", mode="realtime")
     with support.ros.running_node(
         "joint_sim", config, tmp_path / "node.log", stop=signal.SIGTERM
     ) as node:
@@ -52,11 +58,8 @@ def test_realtime_mode_paces_the_trial_and_stops_on_sigterm(
 def test_lockstep_start_waits_for_a_controller_and_aborts_without_answers(
     tmp_path: Path, ros_context: Context, support: Any
 ) -> None:
-    config = tmp_path / "ls.yaml"
-    config.write_text(
-        "/**:\n  ros__parameters:\n    trajectory:\n      duration: 0.5\n"
-        "joint_sim:\n  ros__parameters:\n    lockstep_timeout: 0.5\n"
-        "    lockstep_resend: 0.2\n    lockstep_max_speed: 1.0\n"
+    config = _half_second_trials(
+        tmp_path / "ls.yaml", lockstep_timeout=0.5, lockstep_resend=0.2, lockstep_max_speed=1.0
     )
     with support.ros.running_node("joint_sim", config, tmp_path / "node.log") as node:
         # no controller yet: the start is refused (its sample 0 would be lost)

@@ -379,7 +379,8 @@ def settings(case_data: Mapping[str, Any]) -> list[tuple[str, Mapping[str, Any]]
 
 
 def _fmt(x: float) -> str:
-    return f"{x:.2e}"
+    """A table's figure; NaN (a value the paper does not give) as "-"."""
+    return "-" if math.isnan(x) else f"{x:.2e}"
 
 
 def results_table(results: Mapping[str, Any], floor: Floor) -> str:

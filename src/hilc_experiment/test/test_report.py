@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -86,3 +87,31 @@ def test_robustness_view_reports_the_runs_it_is_given(tmp_path: Path) -> None:
     assert plot_robustness(rob, floor, tmp_path / "r.png").stat().st_size > 10_000
     sweep = {"refilc_l": [{"final_load_rms": rms[-1], "worst_load_rms_settled": max(rms[5:])}]}
     assert plot_sweep(sweep, floor, tmp_path / "s.png").stat().st_size > 10_000
+
+
+def test_results_table_gives_the_paper_where_it_has_a_value_and_the_identified_goal() -> None:
+    """The identified case has no paper figures ("-", not "nan"); its goal is 1.1 x the
+    accurate case's RMS, so a row just inside and a row just outside it are judged apart."""
+    from hilc_experiment.report import PAPER, Floor, results_table
+
+    def run(rms: float) -> dict[str, Any]:
+        return {"iterations": [{"load_max": [2e-5], "load_rms": [rms]}]}
+
+    results = {
+        "cases": {
+            "accurate": {"settings": {"refilc_l": run(1.3e-5), "refilc_l+trqilc_l": run(1.3e-5)}},
+            "identified": {
+                "settings": {
+                    "refilc_l": run(1.099 * 1.3e-5),
+                    "refilc_l+trqilc_l": run(1.101 * 1.3e-5),
+                }
+            },
+        }
+    }
+    rows = results_table(results, Floor(4.363e-5)).splitlines()[2:]
+    cells = [[c.strip() for c in row.strip("|").split("|")] for row in rows]
+    p_max, p_rms = PAPER["accurate"]["refilc_l"]
+    assert cells[0][2:4] == [f"{p_max:.2e}", f"{p_rms:.2e}"]
+    identified = [c for c in cells if c[0] == "identified nominal model"]
+    assert [c[2:4] for c in identified] == [["-", "-"], ["-", "-"]]
+    assert [c[6] for c in identified] == ["yes", "no"]

@@ -72,9 +72,9 @@ def run_alone(
 ) -> dict[str, Any]:
     """A benchmark script run by itself: its own domain (unless ROS_DOMAIN_ID is set),
     ``run(quick, workdir=keep_dir)``, the results as JSON to ``out``; the results."""
-    if not os.environ.get("ROS_DOMAIN_ID"):
-        configure_ros_network(domain_id=session_domain_id())
-    configure_ros_network()
+    configure_ros_network(
+        domain_id=None if os.environ.get("ROS_DOMAIN_ID") else session_domain_id()
+    )
     results = run(quick, workdir=keep_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(results, indent=2) + "\n")

@@ -2,25 +2,20 @@
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import os
-import signal
 import threading
 import time
 import traceback
 from collections.abc import Callable
 from typing import Any
 
+from hilc_core.realtime import PARENT_ENV, die_with_parent, orphaned
 from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental.events_executor import EventsExecutor
 
 #: How long one spin waits for work before checking for shutdown [s].
 SPIN_TIMEOUT_S = 0.1
-#: The environment variable through which an orchestrator names itself to its nodes: a
-#: node whose parent process is no longer that one stops (see :func:`orphaned`).
-PARENT_ENV = "HILC_PARENT_PID"
 #: How often the parent is checked [s].
 PARENT_CHECK_S = 0.5
 #: Failed callbacks logged with their traceback; after that, one line per this many.
@@ -39,41 +34,6 @@ def make_executor(hot_path: bool, context: Context | None = None) -> Executor:
     if hot_path:
         return EventsExecutor(context=context)
     return SingleThreadedExecutor(context=context)
-
-
-#: prctl(2) option: the signal the calling process gets when its parent dies.
-_PR_SET_PDEATHSIG = 1
-
-
-def die_with_parent() -> None:
-    """If an orchestrator started this process (``HILC_PARENT_PID``): SIGKILL when it dies.
-
-    SIGKILL, not SIGTERM: a fresh-clone CI run left joint_sim and the recorder alive for
-    minutes after their orchestrator's SIGKILL with SIGTERM (its handler only asks the spin
-    to end, and their shutdown did not complete); an orphan must end for sure, and what it
-    had recorded is safe without a clean close (flushed chunks, the bag marked open).
-
-    ``PR_SET_PDEATHSIG`` (Linux; elsewhere :func:`orphaned` remains). Set by the node
-    itself, after exec: the orchestrator's rclpy threads make Python code between fork and
-    exec unsafe. A parent that died before this call is caught by the check that follows
-    (the process is re-parented at once).
-    """
-    if not os.environ.get(PARENT_ENV):
-        return
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-
-
-def orphaned() -> bool:
-    """Whether the orchestrator that started this process (``HILC_PARENT_PID``) is gone.
-
-    A child whose parent dies is re-parented (to init or a subreaper), so its parent id
-    changes; this complements ``PR_SET_PDEATHSIG``, which the orchestrator sets in the
-    child, for the instant between the fork and the node's start, and for platforms or
-    wrappers (``ros2 run``) that lose it.
-    """
-    expected = os.environ.get(PARENT_ENV)
-    return bool(expected) and str(os.getppid()) != expected
 
 
 class CallbackFailures:

@@ -21,7 +21,11 @@ One module per concept:
   :mod:`~hilc_core.monitor`: the divergence monitor;
 * :mod:`~hilc_core.runner`: closed-loop trials offline, around any plant;
 * :mod:`~hilc_core.identification`: the nominal model identified from one closed-loop
-  trial (excitation, closed-loop frequency responses, the physical fit).
+  trial (excitation, closed-loop frequency responses, the physical fit);
+* :mod:`~hilc_core.drive`: a robot's drive (ros2_control) as hilc sees it: the mapping of
+  its readings and commands, the numbering of its samples from their stamps;
+  :mod:`~hilc_core.homing`: the planned move to a trial's start and the settling test;
+* :mod:`~hilc_core.realtime`: the ROS-free building blocks of a hardened 1 kHz loop.
 
 The names below are the public API; everything else is internal. A new plant needs
 only these (``docs/TUTORIAL.md``): its nominal models as physical parameters
@@ -32,7 +36,7 @@ trajectory (the planner, an array, :func:`load_csv`), :func:`make_learner` and
 """
 
 from .config import ConfigError, ParameterFile, from_params, param, to_params
-from .controller import Controller, FeedbackController, LTIController, make_controller
+from .controller import Controller, FeedbackController, LTIController, delayed, make_controller
 from .convergence import (
     BetaCurves,
     Loop,
@@ -46,7 +50,9 @@ from .convergence import (
     setting_beta,
     uncertainty_analysis,
 )
+from .drive import DriveMap, DriveParams, MappingError, SampleGrid, align_stamps, median_rate
 from .following import FollowingFilters, following_filters
+from .homing import HomingParams, SettleWindow, homing_reference
 from .identification import (
     ExcitationParams,
     IdentificationError,
@@ -68,6 +74,7 @@ from .ilc import (
     RobustDesign,
     Setting,
     TrialData,
+    bounded_change,
     feedforward,
     fixed_gains,
     floored_gains,
@@ -75,10 +82,11 @@ from .ilc import (
     make_learner,
     paper_gains,
     parse_setting,
+    skip_trial,
     update,
 )
 from .inversion import RationalFilter, inverse_of
-from .metrics import TrialMetrics, trial_metrics
+from .metrics import TrialMetrics, aborted_metrics, trial_metrics
 from .models import (
     DiscreteModel,
     JointModels,
@@ -137,6 +145,8 @@ __all__ = [
     "Controller",
     "Diagnostics",
     "DiscreteModel",
+    "DriveMap",
+    "DriveParams",
     "ExcitationParams",
     "FeedbackController",
     "FeedbackParams",
@@ -144,6 +154,7 @@ __all__ = [
     "FloatArray",
     "FollowingFilters",
     "GainRule",
+    "HomingParams",
     "ILCParams",
     "IdentTrial",
     "IdentificationError",
@@ -156,6 +167,7 @@ __all__ = [
     "LearnerState",
     "LinearPlant",
     "Loop",
+    "MappingError",
     "ModelParams",
     "MonitorEvent",
     "NominalLTIParams",
@@ -167,8 +179,10 @@ __all__ = [
     "RobustQ",
     "RolloffWarning",
     "RunResult",
+    "SampleGrid",
     "SaturationWarning",
     "Setting",
+    "SettleWindow",
     "Trajectory",
     "TrajectoryParams",
     "TrajectoryWarning",
@@ -177,8 +191,12 @@ __all__ = [
     "TrialRecord",
     "UncertaintyResult",
     "ZeroPhaseLowPass",
+    "aborted_metrics",
+    "align_stamps",
     "beta_curves",
+    "bounded_change",
     "check_rolloff",
+    "delayed",
     "design_excitation",
     "design_q",
     "desired_load",
@@ -190,6 +208,7 @@ __all__ = [
     "from_lti",
     "from_params",
     "growing",
+    "homing_reference",
     "identify",
     "initial_state",
     "inverse_of",
@@ -200,6 +219,7 @@ __all__ = [
     "make_controller",
     "make_learner",
     "make_loop",
+    "median_rate",
     "node_config",
     "nominal_models",
     "paper_gains",
@@ -216,6 +236,7 @@ __all__ = [
     "run_trial",
     "setting_beta",
     "sign_corners",
+    "skip_trial",
     "state_space",
     "to_params",
     "trial_metrics",

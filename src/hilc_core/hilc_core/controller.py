@@ -309,6 +309,23 @@ class LTIController:
         return self._tf[joint]
 
 
+def delayed(c_tf: ct.TransferFunction, delay: int) -> ct.TransferFunction:
+    """``C(z) z^-delay``: the controller as the plant's input sees it through a command path
+    of ``delay`` samples (a ros2_control drive applies the command answering sample k from
+    sample k + 1: ``delay = 1``).
+
+    The loop of Fig. 1 then closes through ``C z^-d Pmu``; the sensitivity the learner's
+    model-following error and Theorem 1 use is ``1 / (1 + C z^-d Pmu)`` (the feedforward
+    is advanced by ``d`` samples so that it reaches the plant at its own sample, see
+    :func:`hilc_core.runner.run_trial`).
+    """
+    if delay < 0:
+        raise ValueError(f"delay: expected samples >= 0, got {delay}")
+    if delay == 0:
+        return c_tf
+    return c_tf * ct.tf([1.0], [1.0] + [0.0] * delay, c_tf.dt)
+
+
 def make_controller(params: FeedbackParams, dt: float, n_joints: int | None = None) -> Controller:
     """The controller the ``feedback`` configuration describes, for the node and offline.
 
@@ -328,5 +345,6 @@ __all__ = [
     "LTIController",
     "coefficients",
     "continuous_transfer_function",
+    "delayed",
     "make_controller",
 ]

@@ -58,7 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import linalg, optimize
 
-from .controller import Controller, make_controller
+from .controller import Controller, delayed, make_controller
 from .ilc import ILCParams, Setting, Variant, parse_setting
 from .models import JointModels, joint_models, perturbed, sign_corners, state_space
 from .params import DYNAMIC_PARAMETERS, CommonParams, FeedbackParams, ModelParams
@@ -160,7 +160,9 @@ class Loop:
         return LoopResponse(freq_hz, pmu, plu, c, 1.0 / (1.0 + c * pmu), self.max_pole_radius)
 
 
-def make_loop(model: ModelParams, feedback: FeedbackParams, dt: float, joint: int = 0) -> Loop:
+def make_loop(
+    model: ModelParams, feedback: FeedbackParams, dt: float, joint: int = 0, delay: int = 0
+) -> Loop:
     """Discretize one plant (ZOH) and close the motor-side loop with C (Euler).
 
     Parameters
@@ -173,14 +175,17 @@ def make_loop(model: ModelParams, feedback: FeedbackParams, dt: float, joint: in
         Sample time T [s].
     joint
         Joint index.
+    delay
+        Samples of the command path beyond lockstep's (``CommonParams.loop_delay``): the
+        loop closes through ``C z^-delay`` (:func:`hilc_core.controller.delayed`).
 
     Returns
     -------
     Loop
-        The models, C(z) and the closed loop's largest pole radius.
+        The models, C(z) (delayed) and the closed loop's largest pole radius.
     """
     models = joint_models(model, dt, joint)
-    c_tf = make_controller(feedback, dt).transfer_function(joint)
+    c_tf = delayed(make_controller(feedback, dt).transfer_function(joint), delay)
     return Loop(models, c_tf, _closed_loop_radius(c_tf, models.pmu.tf()))
 
 
@@ -217,12 +222,13 @@ def loop_response(
     dt: float,
     freq_hz: FloatArray,
     joint: int = 0,
+    delay: int = 0,
 ) -> LoopResponse:
     """Frequency responses of one plant under the motor-side feedback C.
 
-    Shorthand for ``make_loop(model, feedback, dt, joint).response(freq_hz)``.
+    Shorthand for ``make_loop(model, feedback, dt, joint, delay).response(freq_hz)``.
     """
-    return make_loop(model, feedback, dt, joint).response(freq_hz)
+    return make_loop(model, feedback, dt, joint, delay).response(freq_hz)
 
 
 @dataclass(frozen=True)
@@ -382,8 +388,8 @@ def setting_beta(
     dt = common.dt
     freq_hz = default_frequencies(dt) if freq_hz is None else np.asarray(freq_hz, dtype=float)
     q = _q_filter(ilc, dt)
-    true = make_loop(true_model, common.feedback, dt, joint)
-    nominal = make_loop(nominal_model, common.feedback, dt, joint)
+    true = make_loop(true_model, common.feedback, dt, joint, common.loop_delay)
+    nominal = make_loop(nominal_model, common.feedback, dt, joint, common.loop_delay)
 
     def curves(f: FloatArray, variant: Variant) -> BetaCurves:
         qf = q.frequency_response(f)
@@ -549,7 +555,9 @@ def uncertainty_analysis(
     dt = common.dt
     freq_hz = default_frequencies(dt) if freq_hz is None else np.asarray(freq_hz, dtype=float)
     q = _q_filter(ilc, dt).frequency_response(freq_hz)
-    nominal = make_loop(nominal_model, common.feedback, dt, joint).response(freq_hz)
+    nominal = make_loop(nominal_model, common.feedback, dt, joint, common.loop_delay).response(
+        freq_hz
+    )
     weights = uncertainty_directions(n_random, seed, parameters)
     n_s, n_f = weights.shape[0], freq_hz.shape[0]
     curves = {v: np.empty((3, n_s, n_f)) for v in variants}
@@ -557,7 +565,9 @@ def uncertainty_analysis(
     for i, w in enumerate(weights):
         direction = dict(zip(parameters, (float(x) for x in w), strict=True))
         true_model = perturbed(nominal_model, magnitude, direction)
-        true = make_loop(true_model, common.feedback, dt, joint).response(freq_hz)
+        true = make_loop(true_model, common.feedback, dt, joint, common.loop_delay).response(
+            freq_hz
+        )
         stable[i] = true.stable
         for v in variants:
             b = beta_curves(true, nominal, q, q, v)
@@ -714,7 +724,7 @@ def robust_q(
     nominal_model = common.model if nominal_model is None else nominal_model
     dt = common.dt
     freq = default_frequencies(dt)
-    nominal = _fast_response(nominal_model, common.feedback, dt, freq, joint)
+    nominal = _fast_response(nominal_model, common.feedback, dt, freq, joint, common.loop_delay)
     weights = uncertainty_directions(n_random, seed)
     w_r = np.zeros_like(freq)
     w_u = np.zeros_like(freq)
@@ -723,7 +733,12 @@ def robust_q(
     for w in weights:
         direction = dict(zip(DYNAMIC_PARAMETERS, (float(x) for x in w), strict=True))
         true = _fast_response(
-            perturbed(nominal_model, magnitude, direction), common.feedback, dt, freq, joint
+            perturbed(nominal_model, magnitude, direction),
+            common.feedback,
+            dt,
+            freq,
+            joint,
+            common.loop_delay,
         )
         stable = stable and true.stable
         if setting.reference is not None:
@@ -760,7 +775,12 @@ GAMMA_GRID = np.round(np.arange(0.05, 1.0001, 0.05), 2)
 
 
 def _fast_response(
-    model: ModelParams, feedback: FeedbackParams, dt: float, freq_hz: FloatArray, joint: int
+    model: ModelParams,
+    feedback: FeedbackParams,
+    dt: float,
+    freq_hz: FloatArray,
+    joint: int,
+    delay: int = 0,
 ) -> LoopResponse:
     """Pmu, Plu, C, Sp of one plant from its ZOH state space (one matrix exponential).
 
@@ -779,7 +799,7 @@ def _fast_response(
     z = np.exp(2j * np.pi * np.asarray(freq_hz, dtype=float) * dt)
     x = np.linalg.solve(z[:, None, None] * np.eye(n) - ad, np.broadcast_to(bd, (len(z), n, 1)))
     pmu, plu = x[:, 0, 0], x[:, 2, 0]
-    c_tf = make_controller(feedback, dt).transfer_function(joint)
+    c_tf = delayed(make_controller(feedback, dt).transfer_function(joint), delay)
     c = np.asarray(c_tf(z), dtype=np.complex128).reshape(z.shape)
     ctrl = ct.ss(c_tf)
     ac, bc, cc, dc = (np.asarray(v, dtype=float) for v in (ctrl.A, ctrl.B, ctrl.C, ctrl.D))

@@ -46,7 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .config import ConfigError, param
-from .controller import make_controller
+from .controller import delayed, make_controller
 from .following import FollowingFilters, following_errors, following_filters
 from .inversion import RationalFilter, apply_rows, inverse_of
 from .models import JointModels, nominal_models
@@ -201,6 +201,19 @@ class ILCParams:
         "numbers [b0, b1, b2, a0, a1, a2] per section (e.g. scipy.signal.cheby2(..., "
         "output='sos'))",
     )
+    max_reference_change: float = param(
+        0.0,
+        "bound on how much the motor reference qmd_bar may change from one trial to the "
+        "next, at any sample [rad] (0: none); where an update exceeds it, that joint's "
+        "update is scaled down (its shape kept) and the scale is reported",
+        lo=0.0,
+    )
+    max_torque_change: float = param(
+        0.0,
+        "bound on how much the feedforward torque tau_ff may change from one trial to the "
+        "next, at any sample [N m] (0: none); scaled down as the reference's",
+        lo=0.0,
+    )
     rolloff: str = param(
         "error",
         "a Q that does not roll off faster than P̂lu^-1, P̂mu^-1 grow (|Q L| above 2 x "
@@ -344,6 +357,9 @@ class Learner:
         physical parameters), or None (a nominal model given as transfer functions).
     gain_mode, gain_floor
         ``ILCParams.gain_rule`` and ``gain_floor`` (:attr:`rule`).
+    max_reference_change, max_torque_change
+        The bounds on the change of the arrays from one trial to the next [rad, N m]
+        (0: none; :func:`bounded_change`).
     """
 
     setting: Setting
@@ -368,6 +384,8 @@ class Learner:
     gain_mode: str = "paper"
     gain_floor: float = 0.5
     lead_in: int = 0
+    max_reference_change: float = 0.0
+    max_torque_change: float = 0.0
 
     @property
     def designs(self) -> tuple[RobustDesign | None, ...]:
@@ -544,8 +562,12 @@ def make_learner(
         pu = tuple(RationalFilter.of_model(c) for c in chosen)
         pu_inv = tuple(inverse_of(c) for c in chosen)
         controller = make_controller(common.feedback, dt, common.n_joints)
+        # through a drive the loop closes with the command path's delay (the feedforward
+        # is advanced past it: the inner plant's input is still mu at its own sample)
         following = tuple(
-            following_filters(m, controller.transfer_function(j), setting.torque)
+            following_filters(
+                m, delayed(controller.transfer_function(j), common.loop_delay), setting.torque
+            )
             for j, m in enumerate(models)
         )
 
@@ -577,6 +599,8 @@ def make_learner(
         design_inputs=None if design_model is None else (common, ilc, design_model),
         gain_mode=ilc.gain_rule,
         gain_floor=ilc.gain_floor,
+        max_reference_change=ilc.max_reference_change,
+        max_torque_change=ilc.max_torque_change,
     )
 
 
@@ -765,6 +789,9 @@ class Diagnostics:
         What the divergence monitor did after this trial, or None.
     q_r_cutoff_hz
         The cutoff of the Q_r this update used [Hz].
+    change_scale
+        Per joint, the factor the change bounds scaled this update by (1: not bound), or
+        None if no bound bound (:func:`bounded_change`).
     """
 
     trial_id: int
@@ -778,6 +805,7 @@ class Diagnostics:
     e_p_open_loop: FloatArray | None = None
     monitor: MonitorEvent | None = None
     q_r_cutoff_hz: float | None = None
+    change_scale: FloatArray | None = None
 
     @property
     def load_rms(self) -> FloatArray:
@@ -900,6 +928,7 @@ def update(
                 :, :n
             ]
 
+    r_q, tau_nl, change_scale = bounded_change(learner, state, r_q, tau_nl)
     new_state = replace(
         state,
         next_trial_id=state.next_trial_id + 1,
@@ -920,8 +949,102 @@ def update(
         e_p_open_loop=e_p_open,
         monitor=event,
         q_r_cutoff_hz=qr.cutoff_hz if setting.reference is not None else None,
+        change_scale=change_scale,
     )
     return feedforward(learner, new_state), new_state, diagnostics
+
+
+def bounded_change(
+    learner: Learner, state: LearnerState, r_q: FloatArray, tau_nl: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+    """The update from ``state``'s arrays to ``(r_q, tau_nl)``, scaled to the change bounds.
+
+    The arrays a trial runs with are ``qmd_bar = q_md + r_q`` and ``tau_ff = F2 qmd_bar +
+    tau_nl`` (eqs. 5-6), so an update changes them by ``dr = r_q' - r_q`` and
+    ``F2 dr + dtau``. Where the largest change of either, over the trial, exceeds its
+    bound (``Learner.max_reference_change``, ``max_torque_change``), that joint's ``dr``
+    and ``dtau`` are both multiplied by the one factor that brings it within: the update
+    keeps its shape (a smooth, tapered, filtered signal; a clipped one would not be) and
+    becomes a step of a smaller gain along the same direction.
+
+    Returns
+    -------
+    tuple
+        ``r_q``, ``tau_nl`` within the bounds, and the factor per joint, or None if no
+        bound bound (nothing changed).
+    """
+    bound_r, bound_t = learner.max_reference_change, learner.max_torque_change
+    if bound_r <= 0.0 and bound_t <= 0.0:
+        return r_q, tau_nl, None
+    dr = r_q - state.r_q
+    dtau = tau_nl - state.tau_nl
+    scale = np.ones(learner.n_joints)
+    if bound_r > 0.0:
+        peak = np.max(np.abs(dr), axis=-1)
+        scale = np.minimum(scale, np.divide(bound_r, peak, out=np.ones_like(peak), where=peak > 0))
+    if bound_t > 0.0:
+        n = learner.n_samples
+        dff = _rows(learner.pmu_inv, _extend(dr, learner.n_ext))[:, :n] + dtau
+        peak = np.max(np.abs(dff), axis=-1)
+        scale = np.minimum(scale, np.divide(bound_t, peak, out=np.ones_like(peak), where=peak > 0))
+    if np.all(scale >= 1.0):
+        return r_q, tau_nl, None
+    scale = np.minimum(scale, 1.0)
+    return state.r_q + scale[:, None] * dr, state.tau_nl + scale[:, None] * dtau, scale
+
+
+def skip_trial(
+    learner: Learner, state: LearnerState, cause: str, revert: bool
+) -> tuple[Feedforward, LearnerState, MonitorEvent]:
+    """A trial that did not complete (the controller aborted it): learn nothing from it.
+
+    Nothing of the trial's data is used. The next trial runs with the arrays of the best
+    completed trial so far (the initial run's with none) when ``revert`` (the trial's
+    arrays are suspect: an error bound was left), else with the same arrays again (a stop,
+    a lost drive: the arrays were not at fault). Learning goes on from there.
+
+    Parameters
+    ----------
+    learner
+        The learner.
+    state
+        The state the aborted trial ran with.
+    cause
+        Why it was aborted (one line, recorded in the event).
+    revert
+        Whether to go back to the best completed trial's arrays.
+
+    Returns
+    -------
+    tuple
+        The next trial's arrays, the state for it, and the event that records the skip.
+    """
+    trial_id = state.next_trial_id
+    r_q, tau_nl, best = state.r_q, state.tau_nl, state.best_trial
+    if revert:
+        if state.best_r_q is not None and state.best_tau_nl is not None:
+            r_q, tau_nl = state.best_r_q, state.best_tau_nl
+        else:
+            fresh = initial_state(learner)
+            r_q, tau_nl = fresh.r_q, fresh.tau_nl
+    event = MonitorEvent(
+        trial_id=trial_id,
+        action="revert" if revert else "repeat",
+        load_rms=float("nan"),
+        best_trial=best,
+        best_rms=float("nan") if state.best_rms is None else state.best_rms,
+        q_r_cutoff_hz=None,
+        cause=cause,
+    )
+    new = replace(
+        state,
+        next_trial_id=trial_id + 1,
+        r_q=r_q,
+        tau_nl=tau_nl,
+        since=len(state.history),
+        events=(*state.events, event),
+    )
+    return feedforward(learner, new), new, event
 
 
 def _rms(x: FloatArray) -> FloatArray:
@@ -1009,6 +1132,7 @@ __all__ = [
     "Setting",
     "TrialData",
     "Variant",
+    "bounded_change",
     "feedforward",
     "fixed_gains",
     "floored_gains",
@@ -1016,6 +1140,7 @@ __all__ = [
     "make_learner",
     "paper_gains",
     "parse_setting",
+    "skip_trial",
     "update",
     "validate_trial",
 ]

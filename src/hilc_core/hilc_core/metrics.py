@@ -49,8 +49,15 @@ class TrialMetrics:
     source
         Where the trial came from (its bag), or "" offline.
     monitor
-        What the divergence monitor did after this trial (``fallback``, ``freeze``), or
-        "" (:mod:`hilc_core.monitor`).
+        What the divergence monitor did after this trial (``fallback``, ``freeze``; for an
+        aborted trial ``revert`` or ``repeat``), or "" (:mod:`hilc_core.monitor`).
+    aborted
+        Why the controller aborted the trial (nothing was learned from it; its figures are
+        NaN), or "" for a trial that completed.
+    change_scale
+        Per joint, the factor the change bounds scaled the update after this trial by
+        (``ILCParams.max_reference_change``, ``max_torque_change``), or None where no
+        bound bound.
     """
 
     trial_id: int
@@ -64,6 +71,8 @@ class TrialMetrics:
     counts: Mapping[str, int] = field(default_factory=dict)
     source: str = ""
     monitor: str = ""
+    aborted: str = ""
+    change_scale: tuple[float, ...] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types (floats survive a round trip exactly: ``repr`` is exact)."""
@@ -103,6 +112,10 @@ class TrialMetrics:
                 counts={str(k): int(v) for k, v in dict(data.get("counts") or {}).items()},
                 source=str(data.get("source", "")),
                 monitor=str(data.get("monitor", "")),
+                aborted=str(data.get("aborted", "")),
+                change_scale=None
+                if data.get("change_scale") is None
+                else _floats(data["change_scale"]),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"not a trial metrics record ({type(exc).__name__}: {exc})") from None
@@ -127,7 +140,11 @@ class TrialMetrics:
         if self.true_load_rms is not None:
             truth = f", true RMS {fmt(self.true_load_rms, ' rad')}"
         gaps = "".join(f", {k} {v}" for k, v in self.counts.items() if v)
+        if self.aborted:
+            return f"trial {self.trial_id}: aborted ({self.aborted}), nothing learned{gaps}"
         monitor = f", divergence monitor: {self.monitor}" if self.monitor else ""
+        if self.change_scale is not None:
+            monitor += f", update scaled by {fmt(self.change_scale)} (change bound)"
         return (
             f"trial {self.trial_id}: load RMS {fmt(self.load_rms, ' rad')}, "
             f"max {fmt(self.load_max, ' rad')}{truth}, e_p RMS {fmt(self.ep_rms, ' rad')}, "
@@ -176,7 +193,52 @@ def trial_metrics(
         counts=dict(counts or {}),
         source=source,
         monitor=diagnostics.monitor.action if diagnostics.monitor is not None else "",
+        change_scale=None
+        if diagnostics.change_scale is None
+        else _floats(diagnostics.change_scale),
     )
 
 
-__all__ = ["TrialMetrics", "trial_metrics"]
+def aborted_metrics(
+    trial_id: int,
+    n_joints: int,
+    cause: str,
+    action: str,
+    *,
+    counts: Mapping[str, int] | None = None,
+    source: str = "",
+) -> TrialMetrics:
+    """The record of a trial the controller aborted: no figures (NaN), the cause.
+
+    Parameters
+    ----------
+    trial_id
+        The trial.
+    n_joints
+        Joints (the NaN figures have one entry each).
+    cause
+        Why it was aborted.
+    action
+        What the learner did instead of learning (``revert`` or ``repeat``,
+        :func:`hilc_core.ilc.skip_trial`).
+    counts, source
+        As for :func:`trial_metrics`.
+    """
+    nan = (math.nan,) * n_joints
+    return TrialMetrics(
+        trial_id=trial_id,
+        load_rms=nan,
+        load_max=nan,
+        true_load_rms=None,
+        true_load_max=None,
+        ep_rms=nan,
+        gamma_u=nan,
+        gamma_r=nan,
+        counts=dict(counts or {}),
+        source=source,
+        monitor=action,
+        aborted=cause,
+    )
+
+
+__all__ = ["TrialMetrics", "aborted_metrics", "trial_metrics"]

@@ -21,8 +21,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-#: What the monitor can do.
-ACTIONS = ("fallback", "freeze")
+#: What the monitor can do; the last two are a trial the controller aborted
+#: (:func:`hilc_core.ilc.skip_trial`).
+ACTIONS = ("fallback", "freeze", "revert", "repeat")
 
 
 @dataclass(frozen=True)
@@ -35,13 +36,17 @@ class MonitorEvent:
         The trial whose error completed the growth.
     action
         ``"fallback"`` (the best trial's arrays, Q_r narrowed) or ``"freeze"`` (the best
-        trial's arrays, no more learning).
+        trial's arrays, no more learning); for a trial the controller aborted, nothing
+        learned from it and ``"revert"`` (the best completed trial's arrays next) or
+        ``"repeat"`` (the same arrays again).
     load_rms
-        That trial's load RMS, worst joint [rad].
+        That trial's load RMS, worst joint [rad] (NaN for an aborted trial).
     best_trial, best_rms
         The best trial so far and its load RMS, worst joint [rad].
     q_r_cutoff_hz
         The cutoff of Q_r from then on [Hz] (None without reference ILC).
+    cause
+        Why: ``"growth"`` (the load error rose), or the controller's reason for aborting.
     """
 
     trial_id: int
@@ -50,6 +55,7 @@ class MonitorEvent:
     best_trial: int
     best_rms: float
     q_r_cutoff_hz: float | None
+    cause: str = "growth"
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
@@ -76,12 +82,25 @@ class MonitorEvent:
                 best_trial=int(data["best_trial"]),
                 best_rms=float(data["best_rms"]),
                 q_r_cutoff_hz=None if cutoff is None else float(cutoff),
+                cause=str(data.get("cause", "growth")),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"not a monitor event ({type(exc).__name__}: {exc})") from None
 
     def line(self) -> str:
         """One human-readable line."""
+        if self.action in ("revert", "repeat"):
+            then = (
+                "the same arrays again"
+                if self.action == "repeat"
+                else "the initial run's arrays"
+                if self.best_trial < 0
+                else f"the arrays of trial {self.best_trial} (RMS {self.best_rms:.3g} rad)"
+            )
+            return (
+                f"trial {self.trial_id} aborted ({self.cause}): nothing learned from it; "
+                f"next: {then}"
+            )
         cutoff = "" if self.q_r_cutoff_hz is None else f", Q_r {self.q_r_cutoff_hz:.2f} Hz"
         what = {
             "fallback": "back to the arrays of trial",

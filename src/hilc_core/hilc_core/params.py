@@ -13,6 +13,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from .config import ConfigError, flatten, from_params, param
+from .drive import DriveParams
 
 T = TypeVar("T")
 
@@ -200,6 +201,10 @@ class NominalLTIParams:
         return len(self.pmu_num) > 0
 
 
+#: What the controller can drive (``/**: interface``).
+INTERFACES = ("sim", "drive")
+
+
 @dataclass(frozen=True)
 class CommonParams:
     """The ``/**`` section: what every node of the graph agrees on."""
@@ -210,9 +215,21 @@ class CommonParams:
     model: ModelParams = field(default_factory=ModelParams)
     feedback: FeedbackParams = field(default_factory=FeedbackParams)
     model_lti: NominalLTIParams = field(default_factory=NominalLTIParams)
+    interface: str = param(
+        "sim",
+        "what the controller drives: sim (joint_sim's protocol: it makes the trials, "
+        "lockstep or real time per the nodes' mode) or drive (a robot's drive that knows "
+        "nothing of hilc, e.g. ros2_control, as the drive section maps it: the controller "
+        "homes the joint and makes the trials on the drive's stream)",
+        choices=INTERFACES,
+    )
+    drive: DriveParams = field(default_factory=DriveParams)
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
+        if self.interface == "drive":
+            # frozen: the checked copy (scales broadcast per joint) replaces the given one
+            object.__setattr__(self, "drive", self.drive.check(n))
         if len(set(self.joint_names)) != n:
             raise ConfigError(f"joint_names: expected distinct names, got {list(self.joint_names)}")
         if self.model.n_joints != n:
@@ -230,6 +247,12 @@ class CommonParams:
     def n_joints(self) -> int:
         """Number of joints."""
         return len(self.joint_names)
+
+    @property
+    def loop_delay(self) -> int:
+        """Samples from an encoder sample to the first interval its command acts over,
+        beyond lockstep's: 0 for joint_sim, ``drive.command_delay`` for a drive."""
+        return self.drive.command_delay if self.interface == "drive" else 0
 
     @property
     def n_samples(self) -> int:
@@ -309,6 +332,7 @@ def node_config(params: Mapping[str, Any], own: type[T], where: str) -> tuple[Co
 
 __all__ = [
     "DYNAMIC_PARAMETERS",
+    "INTERFACES",
     "CommonParams",
     "FeedbackParams",
     "ModelParams",

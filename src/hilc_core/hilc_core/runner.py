@@ -168,20 +168,31 @@ def run_trial(
     controller: Controller,
     ff: Feedforward,
     seed: int | None = None,
+    command_delay: int = 0,
 ) -> TrialRecord:
-    """One trial: ``u_k = limit(C(qmd_bar_k - q_m,k) + tau_ff_k)`` for every sample.
+    """One trial: ``u_k = limit(C(qmd_bar_k - q_m,k) + tau_ff_{k+d})`` for every sample.
 
-    The reading at t_k is used for u_k (one sample of computation delay is not modelled,
-    as in the lockstep node graph, which answers each sample with the torque for the same
-    stamp). ``controller`` is any :class:`~hilc_core.controller.Controller`: the cascade
-    :class:`~hilc_core.controller.FeedbackController` or an
+    With ``command_delay = 0`` the reading at t_k is used for the torque over
+    ``[t_k, t_k+1)``: one sample of computation delay is not modelled, as in the lockstep
+    node graph, which answers each sample with the torque for the same stamp. A drive
+    (``command_delay = d``, ros2_control's 1) applies the command answering sample k from
+    sample k + d on: the plant gets ``u_{k-d}`` over ``[t_k, t_k+1)`` (zero before the
+    first command), and the controller takes the feedforward ``d`` samples ahead
+    (``tau_ff`` past the trial's end: its last value), so that it reaches the plant at its
+    own sample, as the controller node does. The record's torque is the applied one, as
+    a drive reports it. ``controller`` is any :class:`~hilc_core.controller.Controller`:
+    the cascade :class:`~hilc_core.controller.FeedbackController` or an
     :class:`~hilc_core.controller.LTIController`.
     """
+    if command_delay < 0:
+        raise ValueError(f"command_delay: expected samples >= 0, got {command_delay}")
     n_joints, n = ff.motor_reference.shape
     motor = np.empty((n_joints, n))
     load = np.empty((n_joints, n))
     true_load = np.empty((n_joints, n))
     torque = np.empty((n_joints, n))
+    # the commands on their way to the plant, oldest first
+    queue = [np.zeros(n_joints) for _ in range(command_delay)]
     controller.reset()
     reading = plant.reset(seed)
     for k in range(n):
@@ -189,8 +200,12 @@ def run_trial(
         load[:, k] = reading.load
         true_load[:, k] = reading.true_load
         u = controller.limit_torque(
-            controller.step(ff.motor_reference[:, k] - reading.motor) + ff.torque[:, k]
+            controller.step(ff.motor_reference[:, k] - reading.motor)
+            + ff.torque[:, min(k + command_delay, n - 1)]
         )
+        if command_delay:
+            queue.append(u)
+            u = queue.pop(0)
         torque[:, k] = u
         reading = plant.step(u)
     # clipped samples sit exactly at the limit (an unclipped one there has measure zero)
@@ -215,6 +230,7 @@ def run_setting(
     seed: int | None = None,
     keep_records: bool = False,
     progress: Callable[[TrialMetrics], None] | None = None,
+    command_delay: int = 0,
 ) -> RunResult:
     """Trial 0 (no learning) and ``n_iterations`` learning iterations.
 
@@ -235,6 +251,9 @@ def run_setting(
         Keep every trial's arrays in the result (memory: 4 arrays per trial).
     progress
         Called with each trial's metrics as soon as they are known.
+    command_delay
+        The command path's delay [samples] (:func:`run_trial`); the learner must be made
+        for it (``CommonParams.loop_delay``).
     """
     controller = (
         make_controller(feedback, learner.dt, learner.n_joints)
@@ -247,7 +266,7 @@ def run_setting(
     records: list[TrialRecord] = []
     warned = False
     for _ in range(n_iterations + 1):
-        record = run_trial(plant, controller, ff, seed)
+        record = run_trial(plant, controller, ff, seed, command_delay)
         ff, state, diagnostics = update(record.data, state, learner)
         limited = int(np.sum(record.torque_limited))
         if limited and not warned:

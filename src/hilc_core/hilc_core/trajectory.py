@@ -897,6 +897,22 @@ def desired_trajectory(common: CommonParams) -> FloatArray:
 
 
 @functools.lru_cache(maxsize=8)
+def trial_reference(common: CommonParams) -> FloatArray:
+    """The desired load trajectory of a trial [rad], ``(n_joints, n)``, lead-in included.
+
+    What the learner builds its ``q_ld`` from (:func:`prepare_reference` of the
+    configured trajectory), from the configuration alone: the controller checks the load
+    error of a trial against it, and every node sizes its arrays with its length
+    (:func:`trial_length`). Read-only.
+    """
+    from .models import nominal_models  # models needs params, which imports this lazily
+
+    models = nominal_models(common)
+    f1 = [RationalFilter.of_model(m.pmu) * RationalFilter.of_model(m.plu).inverse() for m in models]
+    q_ld = reference_array(desired_trajectory(common), common.n_joints)
+    return prepare_reference(q_ld, f1, None, common.trajectory.pre_actuation).q_ld
+
+
 def trial_length(common: CommonParams) -> int:
     """Samples of a trial of a CSV trajectory: its samples plus the lead-in F1 needs.
 
@@ -904,12 +920,7 @@ def trial_length(common: CommonParams) -> int:
     simulator and the recorder size their arrays with it, the learner builds the
     trajectory with it).
     """
-    from .models import nominal_models  # models needs params, which imports this lazily
-
-    models = nominal_models(common)
-    f1 = [RationalFilter.of_model(m.pmu) * RationalFilter.of_model(m.plu).inverse() for m in models]
-    q_ld = reference_array(desired_trajectory(common), common.n_joints)
-    return int(prepare_reference(q_ld, f1, None, common.trajectory.pre_actuation).q_ld.shape[1])
+    return int(trial_reference(common).shape[1])
 
 
 def _lead_in_samples(f: RationalFilter) -> int:
@@ -944,4 +955,5 @@ __all__ = [
     "reference_array",
     "resample",
     "trial_length",
+    "trial_reference",
 ]

@@ -250,7 +250,8 @@ def test_theorem1_through_a_drive_closes_the_loop_with_the_delay() -> None:
     true = perturbed(COMMON.model, 0.15, DIRECTION_15)
     b0 = setting_beta("refilc_l+trqilc_l", true, COMMON).beta_r
     b1 = setting_beta("refilc_l+trqilc_l", true, DRIVE).beta_r
-    assert b0 is not None and b1 is not None
+    assert b0 is not None
+    assert b1 is not None
     assert b1 > b0
 
 
@@ -266,9 +267,7 @@ def test_the_change_bound_scales_the_update_and_keeps_its_shape() -> None:
     peak_r = float(np.max(np.abs(ff_free.motor_reference - ff0.motor_reference)))
     bound = make_learner(
         COMMON,
-        ILCParams(
-            setting="refilc_l+trqilc_l", monitor="off", max_reference_change=peak_r / 4
-        ),
+        ILCParams(setting="refilc_l+trqilc_l", monitor="off", max_reference_change=peak_r / 4),
     )
     ff_b, s_b, d_b = update(record.data, state, bound)
     assert d_b.change_scale is not None
@@ -296,8 +295,9 @@ def test_an_aborted_trial_teaches_nothing_and_the_next_runs_with_good_arrays() -
     assert np.array_equal(ff3.motor_reference, ran.motor_reference)
     assert np.array_equal(ff3.torque, ran.torque)
     assert state3.history == state2.history  # nothing of trial 2 was learned
-    assert event.action == "revert" and "aborted" in event.line()
-    ff3r, state3r, event_r = skip_trial(learner, state2, "stop", False)
+    assert event.action == "revert"
+    assert "aborted" in event.line()
+    ff3r, _state3r, event_r = skip_trial(learner, state2, "stop", False)
     assert np.array_equal(ff3r.torque, ff2.torque)
     assert event_r.action == "repeat"
     assert math.isnan(event_r.load_rms)

@@ -39,6 +39,31 @@
                                        # joints alike), descending powers of z (or of s)
       continuous: false                # form lti: num/den in s, discretized by method at dt
       method: tustin                   # tustin | zoh | foh | backward_diff | euler | bilinear
+    interface: sim                     # sim: joint_sim makes the trials | drive: a ros2_control
+                                       # drive, mapped below (run_trials/experiment --mode drive)
+    drive:                             # a robot's drive (docs/ROBOT.md); these fit the emulated
+      state_topic: /joint_states       # robot (joint_sim's emulated_robot): joint_state_broadcaster
+      load_topic: ""                   # load angles on another topic ("": the state topic)
+      motor_names: [joint1_motor]      # per joint: the JointState name fed back
+      load_names: [joint1]             # per joint: the name recorded (never fed back)
+      motor_field: position            # position | velocity | effort
+      load_field: position
+      motor_scale: [1.0]               # rad per drive unit (negative: opposite sign)
+      load_scale: [1.0]
+      motor_offset: [0.0]              # rad: where hilc's 0 is (the trajectory starts at 0)
+      load_offset: [0.0]
+      effort_source: reported          # reported (motor name's effort) | commanded
+      effort_scale: [1.0]              # N m per drive unit
+      command_topic: /effort_controller/commands
+      command_joints: [joint1_motor]   # the effort controller's joints, in its order
+      command_scale: [1.0]             # drive units per N m
+      command_controller: effort_controller  # its 'joints' parameter is checked ('' : not)
+      command_delay: 1                 # samples: ros2_control applies a command from k+1
+      reliable: true                   # RELIABLE readers (ros2_control's SystemDefaultsQoS)
+      watchdog_timeout: 0.05           # s without a drive sample: watchdog. The emulated robot
+                                       # on this non-real-time host is late by up to ~10 ms at
+                                       # times; a real robot on a real-time kernel: 0.0025
+      rate_tolerance: 0.01             # the drive's rate may differ from 1/dt by 1 %
 
 joint_sim:
   ros__parameters:
@@ -140,6 +165,19 @@ controller:
   ros__parameters:
     mode: lockstep                     # lockstep (answer each sample) | realtime (1 kHz loop)
     watchdog_timeout: 0.05             # s without an encoder sample: zero torque, once
+    watchdog_torque: zero              # a drive's watchdog: zero | last (the last command)
+    homing:                            # a drive: the planned move to each trial's start
+      max_velocity: 0.2                # rad/s, load side
+      max_acceleration: 2.0            # rad/s^2
+      max_jerk: 50.0                   # rad/s^3
+      max_snap: 1000.0                 # rad/s^4
+      motor_tolerance: 3.2e-4          # rad: one motor encoder count (2 pi / 20000) [P]
+      load_tolerance: 4.4e-5           # rad: one load encoder count (2 pi / 144000) [P]
+      hold_time: 0.2                   # s within both tolerances: settled
+      timeout: 20.0                    # s from the request to settled, else the trial fails
+    safety:                            # abort a trial, hold; nothing learned from it (0: off)
+      max_motor_error: 0.0             # rad, |qmd_bar - q_m|
+      max_load_error: 0.0              # rad, |q_ld - q_l| (watched, never fed back)
     realtime_duration: 0.0             # s, realtime mode only; 0 = run until shutdown
     realtime:                          # realtime mode only (docs/REALTIME.md); cpus: [..] pins
       priority: 0                      # SCHED_FIFO 1-99 of the whole process; 0: ordinary
@@ -176,3 +214,5 @@ learner:
       monitor: freeze                  # divergence monitor: freeze | fallback (narrow Q_r) | off
       monitor_window: 3                # trials of rising load RMS ...
       monitor_growth: 1.3              # ... ending this many times above the best trial's
+      max_reference_change: 0.0        # rad: bound on qmd_bar's change per trial (0: none)
+      max_torque_change: 0.0           # N m: bound on tau_ff's change per trial (0: none)

@@ -31,7 +31,7 @@ from hilc_core.config import ParameterFile
 from hilc_experiment.orchestrate import find_executable
 
 ROOT = Path(__file__).resolve().parents[1]
-NODES = ("joint_sim", "controller", "recorder", "learner")
+NODES = ("joint_sim", "controller", "recorder", "learner", "emulated_robot")
 #: The tools and the arguments that make each read a parameter file.
 TOOLS: dict[str, tuple[str, ...]] = {
     "run_trials": ("--iterations", "0", "--run-dir", "{run}", "--config", "{config}"),
@@ -47,6 +47,7 @@ SECTION = {
     "controller": "controller",
     "recorder": "recorder",
     "learner": "learner",
+    "emulated_robot": "emulated_robot",
     "run_trials": "recorder",
     "experiment": "recorder",
     "identify": "recorder",
@@ -58,6 +59,7 @@ FAULTS = {
     "controller": ("watchdog_timout", {"watchdog_timeout": 0.0}, "watchdog_timeout"),
     "recorder": ("completion_timout", {"completion_timeout": -1.0}, "completion_timeout"),
     "learner": ("state_dri", {"ilc.q_order": 0}, "ilc.q_order"),
+    "emulated_robot": ("drop_rat", {"drop_rate": 2.0}, "drop_rate"),
 }
 
 

@@ -17,7 +17,7 @@ FORBIDDEN = ("rclpy", "rosbags", "rosidl_runtime_py", "sensor_msgs", "std_msgs")
 #: transitive check cannot forbid it: drawing stays out of hilc_core's own code.)
 NOT_IMPORTED = (*FORBIDDEN, "matplotlib")
 #: joint_sim's modules that are ROS adapters: the node and its lockstep client.
-ROS_MODULES = ("node.py", "client.py")
+ROS_MODULES = ("node.py", "client.py", "robot.py")
 
 
 def _pure_modules() -> list[Path]:

@@ -127,6 +127,20 @@ class DriveParams:
         lo=0,
         hi=50,
     )
+    reliable: bool = param(
+        True,
+        "subscribe to the drive's topics RELIABLE (ros2_control's SystemDefaultsQoS; lost "
+        "samples are repaired) or best effort (a drive that publishes best effort, which a "
+        "reliable reader would not match)",
+    )
+    watchdog_timeout: float = param(
+        0.0025,
+        "no drive sample for this long trips the controller's watchdog (watchdog_torque, a "
+        "running trial aborted) [s]: above the drive's longest normal gap (at 1 kHz a "
+        "dropped sample and 0.2 ms of jitter make 2.4 ms)",
+        lo=1e-4,
+        hi=10.0,
+    )
     rate_tolerance: float = param(
         0.01,
         "the drive's sample rate (median stamp difference) may differ from 1/dt by this "
@@ -460,7 +474,7 @@ def align_stamps(
     return np.asarray(index[nearest] + periods, dtype=np.int64)
 
 
-def median_rate(stamps_ns: Sequence[int]) -> float:
+def median_rate(stamps_ns: Sequence[int] | IntArray) -> float:
     """The sample rate of a stream [Hz] from the median difference of its stamps.
 
     The median ignores a few dropped samples and late stamps; duplicated stamps (a zero

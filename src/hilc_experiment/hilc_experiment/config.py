@@ -26,6 +26,8 @@ from hilc_ros.learner import LearnerParams
 from hilc_ros.protocol import names
 from hilc_ros.recorder import RecorderParams
 from joint_sim.params import SimParams
+from joint_sim.robot_params import SECTION as ROBOT
+from joint_sim.robot_params import RobotParams
 
 #: The section of the parameter file that configures the main job.
 EXPERIMENT = "experiment"
@@ -124,6 +126,9 @@ class HilcConfig:
         The main job's section.
     identification
         The identification trial's section.
+    robot
+        The emulated ros2_control robot's section (``emulated_robot``: the drive side of a
+        ``--mode drive`` run; joint_sim's plant behind it).
     """
 
     file: ParameterFile
@@ -134,6 +139,7 @@ class HilcConfig:
     learner: LearnerParams
     experiment: ExperimentParams
     identification: IdentificationParams
+    robot: RobotParams
 
     @classmethod
     def load(cls, path: str | Path) -> HilcConfig:
@@ -168,12 +174,13 @@ class HilcConfig:
             s
             for s in file.sections
             if s.removeprefix("/**/").lstrip("/")
-            not in (*names.NODES, EXPERIMENT, IDENTIFICATION, "**")
+            not in (*names.NODES, EXPERIMENT, IDENTIFICATION, ROBOT, "**")
         ]
         if unknown:
             raise ConfigError(
                 f"{file.source}: unknown section {unknown[0]!r} (expected /**, "
-                f"{', '.join(names.NODES)} (or /**/<node>), {EXPERIMENT} or {IDENTIFICATION})"
+                f"{', '.join(names.NODES)} (or /**/<node>), {EXPERIMENT}, {IDENTIFICATION} "
+                f"or {ROBOT})"
             )
         # What the nodes will refuse is refused here, before any starts: what rcl cannot
         # read, and each node's section as the node validates it (framework parameters
@@ -197,7 +204,12 @@ class HilcConfig:
         identification = from_params(
             IdentificationParams, file.section(IDENTIFICATION), where=IDENTIFICATION
         )
-        return cls(file, common, sim, controller, recorder, learner, experiment, identification)
+        robot = from_params(RobotParams, file.section(ROBOT), where=ROBOT)
+        if ROBOT in file.sections:  # else the defaults, for a one-joint drive run only
+            robot = robot.for_joints(common.n_joints)
+        return cls(
+            file, common, sim, controller, recorder, learner, experiment, identification, robot
+        )
 
     def updated(self, changes: Mapping[str, Mapping[str, Any]]) -> HilcConfig:
         """A copy with ``changes`` (section -> nested or dotted parameters), validated.

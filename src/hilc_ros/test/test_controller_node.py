@@ -249,7 +249,9 @@ def rig(tmp_path_factory: pytest.TempPathFactory, support: Any) -> Iterator[tupl
         proc.stop()
 
 
-def test_subscribes_to_motor_encoder_and_next_trial_only(rig: tuple[Rig, Any]) -> None:
+def test_subscribes_to_motor_encoder_next_trial_and_stop_only(rig: tuple[Rig, Any]) -> None:
+    """The load encoder is never fed back: without a load-error bound the controller does
+    not even subscribe to it."""
     r, _proc = rig
     node = r.h.node
 
@@ -263,7 +265,7 @@ def test_subscribes_to_motor_encoder_and_next_trial_only(rig: tuple[Rig, Any]) -
 
     assert r.h.spin_until(lambda: bool(graph()[0]), r.h.STARTUP_TIMEOUT)
     subs, pubs = graph()
-    assert subs - {"/parameter_events"} == {"/" + MOTOR, "/" + NEXT_TRIAL}
+    assert subs - {"/parameter_events"} == {"/" + MOTOR, "/" + NEXT_TRIAL, "/" + names.STOP}
     assert not [t for t in subs if "load" in t]
     assert {"/" + TORQUE, "/" + names.ARMED_TRIAL, DIAGNOSTICS} <= pubs
 

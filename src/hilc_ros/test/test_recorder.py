@@ -259,7 +259,8 @@ def test_records_a_trial_that_reads_back_as_published(rig: tuple[Fake, Any, Path
     assert meta["version"] == 9
     assert meta["storage_identifier"] == "mcap"
     topics = {t["topic_metadata"]["name"]: t for t in meta["topics_with_message_count"]}
-    assert set(topics) == {"/" + t for t in (MOTOR, LOAD, TRUTH, TORQUE, DONE, NEXT_TRIAL)}
+    window = names.TRIAL_WINDOW  # recorded for an abort; none came
+    assert set(topics) == {"/" + t for t in (MOTOR, LOAD, TRUTH, TORQUE, DONE, NEXT_TRIAL, window)}
     for name, t in topics.items():
         profiles = t["topic_metadata"]["offered_qos_profiles"]
         assert profiles, name
@@ -273,6 +274,7 @@ def test_records_a_trial_that_reads_back_as_published(rig: tuple[Fake, Any, Path
         TORQUE: n,
         DONE: 1,
         NEXT_TRIAL: 1,
+        window: 0,
     }
     # each publisher's history as the protocol offers it: a whole trial for the samples
     depth = {

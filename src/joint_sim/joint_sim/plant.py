@@ -392,25 +392,48 @@ class JointSimulator:
         )
 
     # ------------------------------------------------------------------ API
-    def reset(self, seed: int | None = None) -> Reading:
+    def reset(
+        self, seed: int | None = None, *, load_angle: Sequence[float] | None = None
+    ) -> Reading:
         """Put every joint at rest and the time at 0; return the reading at t_0.
 
         At rest: ``theta_m = 0``, ``theta_l = -theta_t(0)`` (the spring is relaxed),
-        velocities 0, ``z = 0``.
+        velocities 0, ``z = 0``. With ``load_angle``: ``theta_m = N load_angle``,
+        ``theta_l = theta_m / N - theta_t(theta_m)`` (relaxed there too).
 
         Parameters
         ----------
         seed
             Reseed the noise generator; None keeps its sequence going, so that trials
             after a reset see fresh (but reproducible) noise.
+        load_angle
+            The load angle of each joint at rest [rad], (n_joints,); None: 0 as above.
+
+        Raises
+        ------
+        ValueError
+            If ``load_angle`` is not ``n_joints`` finite numbers.
         """
+        if load_angle is not None:
+            angles = [float(a) for a in load_angle]
+            if len(angles) != self.n_joints or not all(math.isfinite(a) for a in angles):
+                raise ValueError(
+                    f"load_angle: expected {self.n_joints} finite number(s) [rad], got "
+                    f"{list(load_angle)!r}"
+                )
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         te = self.sim.transmission_error
         self._states = []
         for j in range(self.n_joints):
-            theta_t0 = te.amplitude[j] * math.sin(te.phase[j]) if te.enabled else 0.0
-            self._states.append((0.0, 0.0, -theta_t0, 0.0, 0.0))
+            if load_angle is None:
+                theta_t0 = te.amplitude[j] * math.sin(te.phase[j]) if te.enabled else 0.0
+                self._states.append((0.0, 0.0, -theta_t0, 0.0, 0.0))
+                continue
+            n = self.sim.plant.gear_ratio[j]
+            qm = n * angles[j]
+            theta_t = te.amplitude[j] * math.sin(2.0 * qm + te.phase[j]) if te.enabled else 0.0
+            self._states.append((qm, 0.0, qm / n - theta_t, 0.0, 0.0))
         self._k = 0
         self._reading = self._to_reading(self._read_flat())
         return self._reading

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from hilc_ros.protocol import MessageError, configure_ros_network, labels, names
+from hilc_ros.protocol import MessageError, configure_ros_network, labels, names, window
 from hilc_ros.protocol.messages import unpack_feedforward
 from hilc_ros.protocol.qos import reader_profile, topic_profile
 
@@ -77,6 +77,7 @@ class _RosHandles:
     next_trial_type: Any
     permit: Any
     string_type: Any
+    stop: Any
 
 
 class Orchestrator:
@@ -105,6 +106,9 @@ class Orchestrator:
     token
         The run's token (``run_token``; default: a new one). Attached nodes were started
         with it in the run's parameter file (:func:`hilc_experiment.orchestrate.write_params`).
+    robot
+        With a drive (no ``joint_sim`` among ``nodes``): the emulated robot's process, started
+        first and stopped last (None: a real robot's drive, already running).
     """
 
     def __init__(
@@ -116,6 +120,7 @@ class Orchestrator:
         namespace: str = "/",
         attached: Sequence[str] = (),
         token: str | None = None,
+        robot: NodeProcess | None = None,
     ) -> None:
         unknown = sorted(set(attached) - set(nodes))
         if unknown:
@@ -149,6 +154,13 @@ class Orchestrator:
             for name in nodes
             if name not in attached
         }
+        #: A drive's trials: the controller makes them (no joint_sim in the graph).
+        self.drive = names.JOINT_SIM not in self.nodes
+        self.robot = robot
+        #: The controller's window events of this run, in order.
+        self.windows: list[window.WindowEvent] = []
+        #: The controller's verdict on the drive: (ok, line), or None before it.
+        self.drive_status: tuple[bool, str] | None = None
         #: Attached nodes seen in the graph; the time of the last look-up [monotonic s].
         self._seen: set[str] = set()
         self._graph_checked = 0.0
@@ -172,6 +184,8 @@ class Orchestrator:
     def __enter__(self) -> Orchestrator:
         try:
             self._open_ros()
+            if self.robot is not None:
+                self.robot.start()
             for p in self.processes.values():
                 p.start()
         except BaseException:
@@ -215,6 +229,11 @@ class Orchestrator:
             UInt32, names.ARMED_TRIAL, self._on_armed, reader_profile(names.ARMED_TRIAL)
         )
         node.create_subscription(UInt32, names.TRIAL_DONE, self._on_trial_done, events)
+        node.create_subscription(String, names.TRIAL_WINDOW, self._on_window, events)
+        node.create_subscription(
+            String, names.DRIVE_STATUS, self._on_drive_status, reader_profile(names.DRIVE_STATUS)
+        )
+        stop = node.create_publisher(String, names.STOP, topic_profile(names.STOP))
         clients = {
             s: node.create_client(Trigger, s)
             for s in (names.RESET, names.START_TRIAL, names.RECORD_START)
@@ -235,11 +254,16 @@ class Orchestrator:
             Float64MultiArray,
             permit,
             String,
+            stop,
         )
 
     def close(self) -> dict[str, tuple[int, str]]:
-        """Stop the nodes and the rclpy node (idempotent); name -> (code, how)."""
+        """Stop the nodes and the rclpy node (idempotent); name -> (code, how).
+
+        The emulated robot stops last: the controller's last command (zero) reaches it."""
         result = stop_processes(list(self.processes.values()))
+        if self.robot is not None:
+            result.update(stop_processes([self.robot]))
         if self._handles is not None:
             ros, self._handles = self._handles, None
             ros.executor.shutdown(timeout_sec=1.0)
@@ -292,10 +316,22 @@ class Orchestrator:
     def _on_armed(self, msg: Any) -> None:
         self.armed_trial = int(msg.data)
 
+    def _on_window(self, msg: Any) -> None:
+        try:
+            self.windows.append(window.parse_window(str(msg.data), self.token))
+        except MessageError as exc:
+            self.strangers.append(f"{names.TRIAL_WINDOW}: {exc}")
+
+    def _on_drive_status(self, msg: Any) -> None:
+        try:
+            self.drive_status = window.parse_drive_status(str(msg.data), self.token)
+        except MessageError as exc:
+            self.strangers.append(f"{names.DRIVE_STATUS}: {exc}")
+
     # -- waiting
     def check_nodes(self, doing: str) -> None:
         """Raise RunError if a node process has exited or an attached node left the graph."""
-        for p in self.processes.values():
+        for p in [*self.processes.values(), *([self.robot] if self.robot else [])]:
             code = p.poll()
             if code is not None:
                 raise RunError(f"while {doing}: {p.describe_exit(code)}")
@@ -477,6 +513,8 @@ class Orchestrator:
         """
         self.wait_until_ready(trial_id)
         self.trial_started = time.monotonic()
+        if self.drive:
+            return self._run_drive_trial(trial_id, await_next)
         before = len(self.recorded)
         done_before = len(self.trial_done)
         learner = self.processes.get(names.LEARNER)
@@ -543,8 +581,84 @@ class Orchestrator:
         )
         return bag
 
+    def wait_for_drive(self) -> str:
+        """Wait for the controller's check of the drive; its line, or RunError with the
+        line that says what is wrong (no trial starts, nothing is written)."""
+        self.spin_until(
+            lambda: self.drive_status is not None,
+            "waiting for the controller's check of the drive (its stream, rate and command "
+            "controller)",
+            log="controller",
+        )
+        assert self.drive_status is not None
+        ok, line = self.drive_status
+        if not ok:
+            raise RunError(f"the drive is not what the configuration says: {line}")
+        return line
+
+    def _run_drive_trial(self, trial_id: int, await_next: bool) -> str:
+        """A trial on a robot's drive: the controller homes the joint and makes the trial.
+
+        The drive is checked first (:meth:`wait_for_drive`); then the recorder is armed,
+        the trial permitted, and the controller's window followed: a failed homing is an
+        error with the controller's line; an aborted trial's bag is announced like any,
+        and the learner, which learns nothing from it, answers with the next arrays.
+        """
+        self.wait_for_drive()
+        before = len(self.recorded)
+        seen = len(self.windows)
+        learner = self.processes.get(names.LEARNER)
+        offset = 0 if learner is None else learner.log_size()
+        recording = self.call(names.RECORD_START)
+        if f"recording trial {trial_id} " not in f"{recording} ":
+            raise RunError(
+                f"{names.RECORD_START}: expected to record trial {trial_id}: {recording}"
+            )
+        self.permit(trial_id)
+
+        def recorded() -> bool:
+            for event in self.windows[seen:]:
+                if event.trial_id == trial_id and event.event == window.FAILED:
+                    raise RunError(event.line())
+            return len(self.recorded) > before
+
+        self.spin_until(recorded, f"waiting for the bag of trial {trial_id}", log="controller")
+        bag = self.recorded[-1]
+        #: the last trial's window events (start, end or abort)
+        self.last_windows = [e for e in self.windows[seen:] if e.trial_id == trial_id]
+        if learner is None:
+            if await_next:
+                self.wait_for_next_trial(trial_id + 1)
+            return bag
+        refused = f"cannot learn from {bag}"
+
+        def done() -> bool:
+            if self.next_trial_id == trial_id + 1:
+                return True
+            line = learner.find_in_log(refused, offset)
+            if line is not None:
+                raise RunError(f"the learner refused the bag of trial {trial_id}: {line}")
+            return False
+
+        self.spin_until(
+            done, f"waiting for the learner's arrays of trial {trial_id + 1}", log="learner"
+        )
+        return bag
+
+    def homing_time(self, trial_id: int) -> float | None:
+        """How long the homing before trial ``trial_id`` took [s] (its start event), or None
+        (joint_sim's trials, or a trial that did not start)."""
+        for event in reversed(self.windows):
+            if event.trial_id == trial_id and event.event == window.START:
+                return event.value("homing_s")
+        return None
+
+    def stop_trial(self) -> None:
+        """Ask the controller to end the running trial at once and hold (signed)."""
+        self.ros.stop.publish(self.ros.string_type(data=self.token.sign("stop")))
+
     def permit(self, trial_id: int) -> None:
-        """Permit trial ``trial_id``: joint_sim may start it, once
+        """Permit trial ``trial_id``: joint_sim (a drive: the controller) may start it, once
         (``orchestrator/trial_permit``, latched, signed with the run's token)."""
         text = self.token.sign(labels.label(labels.TRIAL, trial_id))
         self.ros.permit.publish(self.ros.string_type(data=text))

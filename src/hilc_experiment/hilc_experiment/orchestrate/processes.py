@@ -24,7 +24,7 @@ import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from hilc_ros.framework.executor import PARENT_ENV
+from hilc_core.realtime import PARENT_ENV
 from hilc_ros.protocol import names
 
 #: The package of each node's executable.
@@ -33,6 +33,7 @@ PACKAGES = {
     names.CONTROLLER: "hilc_ros",
     names.RECORDER: "hilc_ros",
     names.LEARNER: "hilc_ros",
+    "emulated_robot": "joint_sim",
 }
 #: Grace periods of the shutdown: after SIGINT, then after SIGTERM [s].
 STOP_GRACE_S = (10.0, 3.0)

@@ -47,13 +47,25 @@ from hilc_core.config import ConfigError
 from hilc_core.ilc import parse_setting
 from hilc_core.metrics import TrialMetrics
 from hilc_ros.learner.state import DEFAULT_METRICS_FILE, config_hash, load_state, read_metrics
-from hilc_ros.protocol import names
+from hilc_ros.protocol import configure_ros_network, names
 
 from ..config import HilcConfig, default_config_path
 from .driver import DEFAULT_TIMEOUT_S, Orchestrator, write_summary
-from .processes import RunError
+from .processes import NodeProcess, RunError
 
-MODES = ("lockstep", "realtime")
+MODES = ("lockstep", "realtime", "drive")
+#: What drives a drive run's trials: joint_sim's plant behind an emulated ros2_control
+#: robot, or a real robot's drive that already runs.
+ROBOTS = ("emulated", "external")
+#: The emulated robot's executable (package joint_sim) and its ground truth's topic.
+EMULATED_ROBOT = "emulated_robot"
+EMULATED_TRUTH = "/emulated_robot/ground_truth"
+#: The SCHED_FIFO priority of the controller and the emulated robot in a drive run, unless
+#: the configuration gives one (where the privilege is missing: a warning, ordinary
+#: scheduling).
+DRIVE_PRIORITY = 50
+#: The nodes a drive run starts (the drive takes joint_sim's place).
+DRIVE_NODES = (names.CONTROLLER, names.RECORDER, names.LEARNER)
 
 
 def effective_config(
@@ -74,7 +86,8 @@ def effective_config(
     run_dir
         The run directory (bags, state and metrics go under it).
     mode
-        ``lockstep`` or ``realtime`` (joint_sim's and the controller's ``mode``).
+        ``lockstep`` or ``realtime`` (joint_sim's and the controller's ``mode``), or
+        ``drive``: a robot's drive (``/** interface: drive``, the controller in real time).
     overrides
         Section name (``/**``, ``joint_sim``, ``controller``, ``recorder``, ``learner``)
         -> its parameters to change, nested or dotted
@@ -96,10 +109,11 @@ def effective_config(
     if mode not in MODES:
         raise ConfigError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
     key = parse_setting(setting).key
+    sim_mode = "realtime" if mode == "drive" else mode
     own: dict[str, Mapping[str, Any]] = {
         # the controller and the recorder must both be matched before sample 0
-        names.JOINT_SIM: {"mode": mode, "lockstep_subscribers": 2},
-        names.CONTROLLER: {"mode": mode},
+        names.JOINT_SIM: {"mode": sim_mode, "lockstep_subscribers": 2},
+        names.CONTROLLER: {"mode": sim_mode},
         names.RECORDER: {"output_dir": str(run_dir / "bags")},
         names.LEARNER: {
             "state_dir": str(run_dir / "learner"),
@@ -108,7 +122,29 @@ def effective_config(
             "ilc": {"setting": key},
         },
     }
-    return config.updated(overrides or {}).updated(own)
+    if mode == "drive":
+        own["/**"] = {"interface": "drive"}
+    merged = config.updated(overrides or {})
+    if mode == "drive":
+        # The drive's loop closes through this host's scheduler: on a loaded machine,
+        # ordinary scheduling delays the controller by milliseconds, and the P-PI cascade
+        # with a few milliseconds of delay in the loop oscillates in saturation (measured,
+        # docs/ROBOT.md). SCHED_FIFO where permitted, a warning where not.
+        for node, priority in (
+            (names.CONTROLLER, merged.controller.realtime.priority),
+            (EMULATED_ROBOT, merged.robot.realtime.priority),
+        ):
+            if not priority:
+                own[node] = {**own.get(node, {}), "realtime": {"priority": DRIVE_PRIORITY}}
+    return merged.updated(own)
+
+
+def emulated_drive(config: HilcConfig) -> dict[str, Mapping[str, Any]]:
+    """What a drive run on the emulated robot adds: the simulation's ground truth recorded
+    (for the report's true figures; a real robot has none)."""
+    if config.common.drive.truth_topic:
+        return {}
+    return {"/**": {"drive": {"truth_topic": EMULATED_TRUTH}}}
 
 
 @dataclass(frozen=True)
@@ -132,14 +168,18 @@ class TrialReport:
     metrics: TrialMetrics
     elapsed_s: float
     bag: str
+    homing_s: float | None = None
 
     def __str__(self) -> str:
         m = self.metrics
+        homing = "" if self.homing_s is None else f", homing {self.homing_s:.2f} s"
+        if m.aborted:
+            return f"trial {self.trial_id}: ABORTED ({m.aborted}){homing} ({self.elapsed_s:.1f} s)"
         rms = "/".join(f"{v:.3e}" for v in m.load_rms)
         peak = "/".join(f"{v:.3e}" for v in m.load_max)
         gaps = "".join(f", {k.replace('_', ' ')} {v}" for k, v in m.counts.items() if v)
         return (
-            f"trial {self.trial_id}: load RMS {rms} rad, max {peak} rad{gaps} "
+            f"trial {self.trial_id}: load RMS {rms} rad, max {peak} rad{gaps}{homing} "
             f"({self.elapsed_s:.1f} s)"
         )
 
@@ -206,6 +246,7 @@ def _summary_json(
     namespace: str = "/",
     resumed: Sequence[int] = (),
     running: bool = False,
+    robot: str | None = None,
 ) -> dict[str, Any]:
     complete = error is None and len(trials) == iterations + 1
     return {
@@ -215,12 +256,16 @@ def _summary_json(
         "config": str(config),
         "mode": mode,
         "namespace": namespace,
+        **({"robot": robot} if robot is not None else {}),
         "iterations": iterations,
         "complete": complete,
         "error": error,
         "resumed_at": list(resumed),
         "wall_time_s": wall_time_s,
-        "trials": [{**t.metrics.to_dict(), "elapsed_s": t.elapsed_s, "bag": t.bag} for t in trials],
+        "trials": [
+            {**t.metrics.to_dict(), "elapsed_s": t.elapsed_s, "bag": t.bag, "homing_s": t.homing_s}
+            for t in trials
+        ],
     }
 
 
@@ -307,6 +352,7 @@ def run_trials(
     namespace: str = "/",
     resume: bool = False,
     start: Sequence[str] | None = None,
+    robot: str = "emulated",
 ) -> RunSummary:
     """Run trial 0 and ``iterations`` learning iterations through the node graph.
 
@@ -321,7 +367,9 @@ def run_trials(
     run_dir
         The run directory (created; must not hold a previous run's bags or state).
     mode
-        ``lockstep`` (deterministic) or ``realtime``.
+        ``lockstep`` (deterministic), ``realtime`` or ``drive`` (a robot's drive in place of
+        joint_sim: the controller homes the joint and makes each trial on the drive's stream,
+        docs/ROBOT.md).
     overrides
         Section -> parameters to change (see :func:`effective_params`).
     progress
@@ -343,6 +391,10 @@ def run_trials(
         their parameters are checked before the first trial
         (:func:`hilc_experiment.orchestrate.hosts.check_attached`) and they are left
         running at the end.
+    robot
+        ``drive`` mode: ``emulated`` (joint_sim's plant behind an emulated ros2_control
+        robot, started and stopped by the run) or ``external`` (a real robot's drive, which
+        already runs; the run starts hilc's nodes only).
 
     Returns
     -------
@@ -365,8 +417,14 @@ def run_trials(
     if iterations < 0:
         raise ConfigError(f"iterations: expected an integer >= 0, got {iterations}")
     key = parse_setting(setting).key
-    run_config = effective_config(HilcConfig.load(config), key, run_dir, mode, overrides)
-    attached = () if start is None else tuple(n for n in names.NODES if n not in start)
+    if robot not in ROBOTS:
+        raise ConfigError(f"robot: expected one of {', '.join(ROBOTS)}, got {robot!r}")
+    loaded = HilcConfig.load(config)
+    if mode == "drive" and robot == "emulated":
+        overrides = {**emulated_drive(loaded), **(overrides or {})}
+    run_config = effective_config(loaded, key, run_dir, mode, overrides)
+    graph = DRIVE_NODES if mode == "drive" else names.NODES
+    attached = () if start is None else tuple(n for n in graph if n not in start)
     token = None
     if attached:
         token = written_token(run_dir)
@@ -399,7 +457,7 @@ def run_trials(
     def summary(error: str | None, running: bool = False) -> dict[str, Any]:
         return _summary_json(
             config, key, mode, iterations, trials, time.monotonic() - started, error,
-            namespace, resumed, running,
+            namespace, resumed, running, robot if mode == "drive" else None,
         )  # fmt: skip
 
     # Written first, so that a run killed before its first trial can be resumed too.
@@ -409,10 +467,12 @@ def run_trials(
     orchestrator = Orchestrator(
         run_dir,
         timeout_s,
+        nodes=graph,
         n_samples=run_config.common.n_samples,
         namespace=namespace,
         attached=attached,
         token=token,
+        robot=_robot_process(run_dir, params_file, mode, robot),
     )
     try:
         with orchestrator:
@@ -428,7 +488,11 @@ def run_trials(
                         f"the learner published trial {i + 1} but no metrics of {i}{where}"
                     )
                 report = TrialReport(
-                    i, found[-1], time.monotonic() - orchestrator.trial_started, bag
+                    i,
+                    found[-1],
+                    time.monotonic() - orchestrator.trial_started,
+                    bag,
+                    orchestrator.homing_time(i),
                 )
                 trials.append(report)
                 if progress is not None:
@@ -468,6 +532,16 @@ def run_trials(
         time.monotonic() - started,
         exit_codes,
     )
+
+
+def _robot_process(run_dir: Path, params_file: Path, mode: str, robot: str) -> NodeProcess | None:
+    """The emulated robot of a drive run on it (None otherwise)."""
+    if mode != "drive" or robot != "emulated":
+        return None
+    env = configure_ros_network(env=dict(os.environ))
+    env["PYTHONUNBUFFERED"] = "1"
+    env["ROS_LOG_DIR"] = str(run_dir / "logs" / "ros")
+    return NodeProcess(EMULATED_ROBOT, params_file, run_dir / "logs" / f"{EMULATED_ROBOT}.log", env)
 
 
 def _run_summary(
@@ -527,6 +601,7 @@ def resume_run(
         setting, mode = str(meta["setting"]), str(meta["mode"])
         total = int(meta["iterations"]) if iterations is None else iterations
         namespace = str(meta.get("namespace", "/"))
+        robot = str(meta.get("robot", "emulated"))
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ConfigError(
             f"--resume {run_dir}: cannot read what the run was from its metrics.json ({exc})"
@@ -542,6 +617,7 @@ def resume_run(
         timeout_s=timeout_s,
         namespace=namespace,
         resume=True,
+        robot=robot,
     )
 
 
@@ -583,7 +659,10 @@ def _priority_overrides(priority: int) -> dict[str, Mapping[str, Any]]:
     """The ``realtime.priority`` of the two nodes on the 1 kHz path (none if 0)."""
     if not priority:
         return {}
-    return {node: {"realtime.priority": priority} for node in (names.JOINT_SIM, names.CONTROLLER)}
+    return {
+        node: {"realtime.priority": priority}
+        for node in (names.JOINT_SIM, names.CONTROLLER, EMULATED_ROBOT)
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -621,7 +700,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="continue the interrupted run in DIR (its setting, mode and parameters; "
         "partial bags are moved to DIR/set_aside/ and their trials run again)",
     )
-    parser.add_argument("--mode", choices=MODES, default="lockstep")
+    parser.add_argument(
+        "--mode",
+        choices=MODES,
+        default="lockstep",
+        help="lockstep (deterministic, joint_sim), realtime (joint_sim on the wall clock) or "
+        "drive (a ros2_control drive in joint_sim's place: the controller homes the joint "
+        "and makes the trials; docs/ROBOT.md)",
+    )
+    parser.add_argument(
+        "--robot",
+        choices=ROBOTS,
+        default="emulated",
+        help="drive mode: emulated (joint_sim's plant behind an emulated ros2_control "
+        "robot, started by the run) or external (your robot's drive, already running)",
+    )
     parser.add_argument(
         "--rt-priority",
         type=priority,
@@ -702,6 +795,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     timeout_s=args.timeout,
                     namespace=namespace,
                     start=None if args.attach is None else parse_nodes(args.start),
+                    robot=args.robot,
                 )
         except RunError as exc:
             where = args.resume or args.run_dir

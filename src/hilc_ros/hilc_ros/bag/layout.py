@@ -34,6 +34,10 @@ KEY_JOINT_NAMES = "hilc.joint_names"
 KEY_NAMESPACE = "hilc.namespace"
 KEY_CLOSED_BY = "hilc.closed_by"
 KEY_MISSING = "hilc.missing"
+#: ``drive`` for a bag of a robot's drive (its own topics and stamps); absent: joint_sim's.
+KEY_INTERFACE = "hilc.interface"
+#: The drive's mapping (``drive`` of the ``/**`` section) as JSON, in a drive's bag.
+KEY_DRIVE = "hilc.drive"
 #: SHA-256 (hex) of the bag's storage file, written on close and verified by the reader.
 KEY_SHA256 = "hilc.sha256"
 
@@ -65,7 +69,9 @@ def trial_custom_data(
 
 __all__ = [
     "KEY_CLOSED_BY",
+    "KEY_DRIVE",
     "KEY_DT",
+    "KEY_INTERFACE",
     "KEY_JOINT_NAMES",
     "KEY_MISSING",
     "KEY_NAMESPACE",

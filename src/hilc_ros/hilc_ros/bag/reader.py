@@ -30,6 +30,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import json
 import math
 import struct
 from collections.abc import Iterator, Mapping
@@ -39,21 +40,25 @@ from typing import Any
 
 import numpy as np
 import yaml
+from hilc_core.config import from_params
+from hilc_core.drive import DriveMap, DriveParams, MappingError, align_stamps
 from hilc_core.gaps import GapError, GapPolicy, Repair, fill_gaps
 from hilc_core.ilc import Feedforward, TrialData
-from hilc_core.types import BoolArray, FloatArray
+from hilc_core.types import BoolArray, FloatArray, IntArray
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader, ReaderError
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, UInt32
+from std_msgs.msg import Float64MultiArray, String, UInt32
 
-from ..protocol import MessageError, labels, names, stamps
+from ..protocol import MessageError, labels, names, stamps, window
 from ..protocol.messages import command_label, unpack_feedforward
 from . import mcap
 from .errors import BagError
 from .layout import (
     KEY_CLOSED_BY,
+    KEY_DRIVE,
     KEY_DT,
+    KEY_INTERFACE,
     KEY_N_SAMPLES,
     KEY_NAMESPACE,
     KEY_SHA256,
@@ -238,7 +243,10 @@ class _Signal:
         self.messages = 0
         self.unlabeled = 0
 
-    def put(self, k: int, values: Values) -> None:
+    def put(self, k: int, values: Values, strict: bool = True) -> None:
+        """Sample k's values; a second message of k must repeat them (``strict``; else the
+        first is kept and the second counted as duplicated: a drive's stamps, not the
+        protocol's, give the index)."""
         self.messages += 1
         n = self.seen.size
         if not 0 <= k < n:
@@ -255,7 +263,7 @@ class _Signal:
             )
         if self.seen[k]:
             # Compare bit patterns so that a repeated NaN counts as the same value.
-            if column.tobytes() != self.values[:, k].tobytes():
+            if strict and column.tobytes() != self.values[:, k].tobytes():
                 raise BagError(
                     f"{self.path}: {self.topic} sample {k} is recorded twice with different "
                     f"values ({self.values[:, k].tolist()} and {column.tolist()})"
@@ -381,9 +389,10 @@ def is_open(custom: Mapping[str, str]) -> bool:
 def _messages(
     path: Path, info: Mapping[str, Any], custom: Mapping[str, str]
 ) -> Iterator[tuple[str, int, bytes]]:
-    """(protocol topic, timestamp, raw) of every message; storage errors as BagError.
+    """(topic, timestamp, raw) of every message; storage errors as BagError.
 
-    Topics outside the protocol (or another namespace's) are skipped. A bag never closed
+    A protocol topic is named by its relative name (:data:`hilc_ros.protocol.names.TOPICS`),
+    any other (a drive's, another namespace's) by its recorded name. A bag never closed
     is read front to back (:func:`hilc_ros.bag.mcap.scan`): what was flushed before the
     recorder stopped.
     """
@@ -392,18 +401,15 @@ def _messages(
         types = {topic: msgtype for topic, _enc, msgtype in scanned.channels.values()}
         relative = _relative(path, custom, types)
         for cid, timestamp, raw in messages:
-            ours = relative.get(scanned.channels[cid][0])
-            if ours is not None:
-                yield ours, timestamp, raw
+            topic = scanned.channels[cid][0]
+            yield relative.get(topic, topic), timestamp, raw
         return
     verify_digest(path, info, custom)
     try:
         with Reader(path) as reader:
             relative = _relative(path, custom, {c.topic: c.msgtype for c in reader.connections})
             for connection, timestamp, raw in reader.messages():
-                ours = relative.get(connection.topic)
-                if ours is not None:
-                    yield ours, timestamp, raw
+                yield relative.get(connection.topic, connection.topic), timestamp, raw
     except BagError:
         raise
     # A storage file cut short (a crash mid-write) surfaces from the MCAP reader as any
@@ -475,6 +481,12 @@ def read_trial(
     info = read_metadata(path)
     custom = _custom_data(path, info)
     _check_custom(path, custom, n_samples, dt)
+    if custom.get(KEY_CLOSED_BY) == ABORTED:
+        raise TrialAbortedError(path, *_abort_of(path, info, custom))
+    if custom.get(KEY_INTERFACE) == "drive":
+        return _read_drive_trial(
+            path, info, custom, n_joints, n_samples, dt, expected_trial_id, policy, allow_missing
+        )
     if is_open(custom) and not allow_missing:
         raise BagError(
             f"{path}: incomplete: the recorder stopped before closing it (killed, or the "
@@ -550,10 +562,46 @@ def read_trial(
             "samples (the plant stopped the trial; nothing to learn from)"
         )
 
+    return _assemble(
+        path,
+        custom,
+        signals,
+        efforts,
+        truth,
+        feedforward,
+        trial_done,
+        stale,
+        policy,
+        allow_missing,
+    )
+
+
+def _assemble(
+    path: Path,
+    custom: Mapping[str, str],
+    signals: Mapping[str, _Signal],
+    efforts: _Signal,
+    truth: _Signal,
+    feedforward: Feedforward,
+    trial_done: int | None,
+    stale: int,
+    policy: GapPolicy,
+    allow_missing: bool,
+    applying: _Signal | None = None,
+) -> RecordedTrial:
+    """The aligned signals of a bag as a trial: the applied torque, the counts, the
+    repairs the policy allows.
+
+    ``applying``: the commands by the interval they act over (a drive applies the command
+    answering sample k from k + d on); default the commands themselves (joint_sim).
+    """
+    n_joints = efforts.values.shape[0]
+    trial_id = feedforward.trial_id
     commands = signals[names.TORQUE_COMMAND]
+    acting = commands if applying is None else applying
     from_efforts = efforts.messages > 0
     if from_efforts:
-        applied, applied_known = _applied_torque(efforts, commands)
+        applied, applied_known = _applied_torque(efforts, acting)
     else:  # a bag of the first protocol version: the learner took the commands
         if not commands.seen.any():
             raise BagError(
@@ -565,8 +613,8 @@ def read_trial(
     late = 0
     if from_efforts:
         # A recorded command that differs from what the plant applied came too late.
-        report = efforts.seen[1:] & commands.seen[:-1]
-        differs = (efforts.values[:, 1:] != commands.values[:, :-1]).any(axis=0)
+        report = efforts.seen[1:] & acting.seen[:-1]
+        differs = (efforts.values[:, 1:] != acting.values[:, :-1]).any(axis=0)
         late = int((report & differs).sum())
 
     has_truth = truth.messages > 0
@@ -619,6 +667,226 @@ def read_trial(
         commands=commands.values,
         quality=quality,
     )
+
+
+#: ``hilc.closed_by`` of a bag whose trial the controller aborted.
+ABORTED = "abort"
+
+
+class TrialAbortedError(BagError):
+    """The bag holds a trial the controller aborted: nothing is to be learned from it.
+
+    Attributes
+    ----------
+    path
+        The bag.
+    trial_id
+        The trial.
+    sample
+        The sample at which it was ended (None if unknown).
+    reason
+        ``motor_error``, ``load_error``, ``stop``, ``watchdog`` (or "" if unknown).
+    text
+        The controller's line.
+    """
+
+    def __init__(
+        self, path: Path, trial_id: int, sample: int | None, reason: str, text: str
+    ) -> None:
+        self.path, self.trial_id, self.sample = path, trial_id, sample
+        self.reason, self.text = reason, text
+        at = "" if sample is None else f" at sample {sample}"
+        super().__init__(
+            f"{path}: trial {trial_id} was aborted{at} ({reason or 'no reason recorded'}"
+            f"{': ' + text if text else ''}); nothing is learned from it"
+        )
+
+
+def _abort_of(
+    path: Path, info: Mapping[str, Any], custom: Mapping[str, str]
+) -> tuple[int, int | None, str, str]:
+    """(trial, sample, reason, text) of an aborted bag, from its recorded abort event."""
+    trial = int(custom.get(KEY_TRIAL_ID, "-1"))
+    for topic, _timestamp, raw in _messages(path, info, custom):
+        if topic != names.TRIAL_WINDOW:
+            continue
+        try:
+            event = window.parse_window(str(deserialize_message(raw, String).data))
+        except (MessageError, RuntimeError, TypeError):
+            continue
+        if event.event == window.ABORT:
+            return event.trial_id, event.samples, event.reason, event.text
+    return trial, None, "", ""
+
+
+def _read_drive_trial(
+    path: Path,
+    info: Mapping[str, Any],
+    custom: Mapping[str, str],
+    n_joints: int,
+    n_samples: int,
+    dt: float,
+    expected_trial_id: int | None,
+    policy: GapPolicy,
+    allow_missing: bool,
+) -> RecordedTrial:
+    """A trial of a robot's drive: its own topics and stamps, numbered as the controller did.
+
+    The bag holds the drive's JointState messages of the trial's window as they came, the
+    commands (``sample=<k> trial=<id> stamp=<ns>``: the controller's numbering of the
+    drive sample each answered), the window's events and the arrays. Every drive message
+    takes the index of its stamp (:func:`hilc_core.drive.align_stamps`, anchored on the
+    commands and on sample 0); the readings are mapped as the bag's ``hilc.drive`` says.
+    """
+    try:
+        drive = from_params(DriveParams, json.loads(custom[KEY_DRIVE])).check(n_joints)
+    except (KeyError, ValueError) as exc:
+        raise BagError(f"{path}: a drive's bag without a valid {KEY_DRIVE} ({exc})") from None
+    period_ns = stamps.dt_ns(dt)
+    truth_topic = drive.truth_topic
+    state: dict[str, list[tuple[int, Any]]] = {t: [] for t in drive.state_topics}
+    truth_msgs: list[tuple[int, Any]] = []
+    commands_read: list[tuple[str, Any]] = []
+    feedforwards: list[Feedforward] = []
+    events: list[window.WindowEvent] = []
+    for topic, _timestamp, raw in _messages(path, info, custom):
+        try:
+            if topic in state or topic == truth_topic:
+                msg = deserialize_message(raw, JointState)
+                item = (stamps.stamp_ns(msg.header.stamp.sec, msg.header.stamp.nanosec), msg)
+                (truth_msgs if topic == truth_topic else state[topic]).append(item)
+            elif topic == drive.command_topic:
+                cmd = deserialize_message(raw, Float64MultiArray)
+                commands_read.append((command_label(cmd), cmd.data))
+            elif topic == names.NEXT_TRIAL:
+                msg = deserialize_message(raw, Float64MultiArray)
+                feedforwards.append(unpack_feedforward(msg, n_joints, n_samples))
+            elif topic == names.TRIAL_WINDOW:
+                events.append(window.parse_window(str(deserialize_message(raw, String).data)))
+        except MessageError as exc:
+            raise BagError(f"{path}: {topic}: {exc}") from None
+        except (RuntimeError, TypeError) as exc:
+            raise BagError(f"{path}: {topic}: cannot decode a message ({exc})") from None
+    feedforward = _the_feedforward(path, feedforwards)
+    trial_id = feedforward.trial_id
+    if expected_trial_id is not None and trial_id != expected_trial_id:
+        raise BagError(f"{path}: holds trial {trial_id}, expected trial {expected_trial_id}")
+    start = next((e for e in events if e.event == window.START), None)
+    if start is None or start.stamp_ns is None:
+        raise BagError(f"{path}: no start event on {names.TRIAL_WINDOW}: the window is unknown")
+    end = next((e for e in events if e.event == window.END), None)
+    trial_done = None if end is None else end.samples
+    for topic, messages in state.items():
+        if not messages:
+            raise BagError(f"{path}: no {topic} messages (the bag lacks the drive's stream)")
+
+    # the controller's numbering: every command names the drive stamp it answered
+    anchors: dict[int, int] = {start.stamp_ns: 0}
+    commands = _Signal(path, drive.command_topic, n_joints, n_samples)
+    stale = 0
+    answered: list[tuple[int, Any]] = []
+    for label, values in commands_read:
+        fields = labels.parse(label)
+        if fields.get(labels.TRIAL, str(trial_id)) != str(trial_id):
+            stale += 1
+            continue
+        k = labels.value(label, labels.SAMPLE)
+        if k is None:
+            commands.count_unlabeled()
+            continue
+        answered_at = fields.get("stamp")
+        if answered_at is not None and answered_at.isdigit():
+            anchors[int(answered_at)] = k
+        answered.append((k, values))
+    anchor_stamps = np.array(list(anchors), dtype=np.int64)
+    anchor_index = np.array(list(anchors.values()), dtype=np.int64)
+
+    def indices(messages: list[tuple[int, Any]]) -> IntArray:
+        return align_stamps(
+            np.array([m[0] for m in messages], dtype=np.int64),
+            anchor_stamps,
+            anchor_index,
+            period_ns,
+        )
+
+    first = state[drive.state_topic][0][1]
+    load_first = state[drive.load_stream][0][1]
+    try:
+        mapping = DriveMap(drive, list(first.name), list(load_first.name))
+    except MappingError as exc:
+        raise BagError(f"{path}: {exc}") from None
+    signals = {
+        names.MOTOR_ENCODER: _Signal(path, drive.state_topic, n_joints, n_samples),
+        names.LOAD_ENCODER: _Signal(path, drive.load_stream, n_joints, n_samples),
+        names.TORQUE_COMMAND: commands,
+    }
+    efforts = _Signal(path, drive.state_topic + " effort", n_joints, n_samples)
+    truth = _Signal(path, truth_topic or "truth", 2 * n_joints, n_samples)
+    out = np.empty(n_joints)
+    for k, values in answered:
+        if 0 <= k < n_samples:
+            try:
+                commands.put(k, mapping.torque_of_command(values), strict=False)
+            except MappingError as exc:
+                raise BagError(f"{path}: {exc}") from None
+    d = drive.command_delay
+    for (_stamp, msg), k in zip(
+        state[drive.state_topic], indices(state[drive.state_topic]), strict=True
+    ):
+        if not 0 <= k < n_samples:
+            continue  # half a period either side of the window
+        names_ = list(msg.name)
+        m = mapping if names_ == list(first.name) else _remapped(path, drive, names_, load_first)
+        signals[names.MOTOR_ENCODER].put(
+            int(k), m.motor(getattr(msg, drive.motor_field), out).copy(), strict=False
+        )
+        if drive.effort_source == "reported" and len(msg.effort):
+            efforts.put(int(k), m.effort(msg.effort), strict=False)
+    for (_stamp, msg), k in zip(
+        state[drive.load_stream], indices(state[drive.load_stream]), strict=True
+    ):
+        if 0 <= k < n_samples:
+            signals[names.LOAD_ENCODER].put(
+                int(k), mapping.load(getattr(msg, drive.load_field), out).copy(), strict=False
+            )
+    if drive.effort_source == "commanded":
+        # the command answering sample j acts over [j + d, j + d + 1): sample j + d + 1's
+        for j in np.flatnonzero(commands.seen):
+            if j + d + 1 < n_samples:
+                efforts.put(int(j + d + 1), commands.values[:, j], strict=False)
+    if truth_msgs:
+        for (_stamp, msg), k in zip(truth_msgs, indices(truth_msgs), strict=True):
+            if 0 <= k < n_samples:
+                motor = mapping.motor(msg.position, out).copy()
+                load = mapping.load(msg.position, np.empty(n_joints))
+                truth.put(int(k), np.concatenate([motor, load]), strict=False)
+    # the command answering sample k acts over interval k + d (the applied torque's
+    # fallback where the drive reported none)
+    applying = _Signal(path, drive.command_topic + " applied", n_joints, n_samples)
+    if d < n_samples:
+        applying.values[:, d:] = commands.values[:, : n_samples - d]
+        applying.seen[d:] = commands.seen[: n_samples - d]
+    applying.messages = commands.messages
+    return _assemble(
+        path,
+        custom,
+        signals,
+        efforts,
+        truth,
+        feedforward,
+        trial_done,
+        stale,
+        policy,
+        allow_missing,
+        applying=applying,
+    )
+
+
+def _remapped(path: Path, drive: DriveParams, state_names: list[str], load_msg: Any) -> DriveMap:
+    try:
+        return DriveMap(drive, state_names, list(load_msg.name))
+    except MappingError as exc:
+        raise BagError(f"{path}: {exc}") from None
 
 
 def _applied_torque(efforts: _Signal, commands: _Signal) -> tuple[FloatArray, BoolArray]:
@@ -696,9 +964,11 @@ def _the_feedforward(path: Path, feedforwards: list[Feedforward]) -> Feedforward
 
 
 __all__ = [
+    "ABORTED",
     "AlignmentReport",
     "RecordedTrial",
     "TopicAlignment",
+    "TrialAbortedError",
     "TrialQuality",
     "is_open",
     "read_metadata",

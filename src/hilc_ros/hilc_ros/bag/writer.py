@@ -84,6 +84,9 @@ class TrialBagWriter:
         The graph's namespace: topics are recorded under their resolved names.
     qos
         Offered QoS profiles per topic; topics not listed get the protocol's.
+    msgtypes
+        The message type of each topic outside the protocol (a drive's, under its own
+        absolute name), e.g. ``{"/joint_states": "sensor_msgs/msg/JointState"}``.
 
     Raises
     ------
@@ -100,6 +103,7 @@ class TrialBagWriter:
         n_samples: int,
         namespace: str = "/",
         qos: Mapping[str, Sequence[Qos]] | None = None,
+        msgtypes: Mapping[str, str] | None = None,
     ) -> None:
         self.path = Path(path)
         qos = qos or {}
@@ -107,7 +111,10 @@ class TrialBagWriter:
         self._storage = self.path / f"{self.path.name}.mcap"
         self._topics: dict[str, tuple[str, str, str, list[Qos]]] = {}
         for topic in topics:
-            msgtype = names.TOPICS[topic].msgtype
+            msgtype = names.TOPICS[topic].msgtype if topic in names.TOPICS else ""
+            msgtype = (msgtypes or {}).get(topic, msgtype)
+            if not msgtype:
+                raise BagError(f"{topic}: not a protocol topic, and no message type given")
             profiles = list(qos.get(topic) or [bag_profile(topic, n_samples)])
             self._topics[topic] = (resolve(namespace, topic), msgtype, _rihs01(msgtype), profiles)
         self._channels: dict[str, int] = {}

@@ -54,13 +54,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from hilc_core.config import ConfigError
 from hilc_core.controller import Controller, make_controller
 from hilc_core.ilc import Feedforward
+from hilc_core.trajectory import trial_reference
 from hilc_core.types import FloatArray
 from rclpy.duration import Duration
 from rclpy.executors import Executor
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, UInt32
+from std_msgs.msg import Float64MultiArray, String, UInt32
 
 from ..framework import (
     ERROR,
@@ -76,11 +78,12 @@ from ..framework import (
 )
 from ..framework import main as run_node
 from ..framework.realtime import RealtimeLoop, SampleWaiter, gc_paused, hot_path_node
-from ..protocol import MessageError, cdr, names, sample_of_ns, unpack_feedforward
+from ..protocol import MessageError, cdr, names, sample_of_ns, unpack_feedforward, window
 from ..protocol.messages import command_label_of, set_torque, torque_message
 from ..protocol.qos import reader_profile, topic_profile
 from ..protocol.stamps import dt_ns
 from .config import ControllerParams
+from .drive import DriveLink
 
 #: Throttle of the error logs of bad encoder messages [s] (each is still counted).
 LOG_THROTTLE = 1.0
@@ -134,6 +137,8 @@ class ControllerCounters(Counters):
     rejected_next_trial: int = 0
     trials_started: int = 0
     repeated_samples: int = 0
+    trials_aborted: int = 0
+    stops: int = 0
     # the real-time loop's
     ticks: int = 0
     overruns: int = 0
@@ -196,13 +201,31 @@ class ControllerNode(HilcNode):
         self._stats: dict[str, str] = {}
         self._torque_pub: Any = None
         self._armed_pub: Any = None
+        self._window_pub: Any = None
         self.serialized = False
+        #: The link to a robot's drive (``interface: drive``), else None.
+        self.drive: DriveLink | None = None
+        # safety (every mode): the bounds, the stop, a trial aborted and holding
+        safety = self.params.safety
+        self._bound_m = safety.max_motor_error if safety.max_motor_error > 0 else math.inf
+        self._bound_l = safety.max_load_error if safety.max_load_error > 0 else math.inf
+        self._q_ld = trial_reference(c) if self._bound_l < math.inf else np.zeros((c.n_joints, 0))
+        self._stop_requested = False
+        self._aborted = False
+        self._hold = np.zeros(self.n_joints)
+        self._load_k = -1
+        self._load = np.zeros(self.n_joints)
+        self._load_sub_rt: Any = None
+        self._stop_sub_rt: Any = None
         self.diagnostics.add("feedback controller", self._status)
 
     # ------------------------------------------------------------------ lifecycle
     def configure(self) -> None:
         c = self.common
         self._command = torque_message(self.n_joints)
+        if c.interface == "drive":
+            self._configure_drive()
+            return
         self._torque_pub = self.create_publisher(
             Float64MultiArray,
             names.TORQUE_COMMAND,
@@ -216,6 +239,9 @@ class ControllerNode(HilcNode):
             names.NEXT_TRIAL,
             self._on_next_trial,
             reader_profile(names.NEXT_TRIAL),
+        )
+        self._window_pub = self.create_publisher(
+            String, names.TRIAL_WINDOW, topic_profile(names.TRIAL_WINDOW)
         )
         self.serialized = cdr.usable(self.log.warning)
         decode = cdr.parse_joint_state_named if self.serialized else decode_joint_state
@@ -233,6 +259,22 @@ class ControllerNode(HilcNode):
             )
             self._waiter = SampleWaiter(sub, self.context)
             self._on_encoder = on_encoder
+            # the stop and the load bound act within a sample: taken by the loop itself
+            self._stop_sub_rt = self._hot.create_subscription(
+                String,
+                self.resolve_topic_name(names.STOP),
+                lambda _msg: None,
+                topic_profile(names.STOP),
+                raw=True,
+            )
+            if self._bound_l < math.inf:
+                self._load_sub_rt = self._hot.create_subscription(
+                    JointState,
+                    self.resolve_topic_name(names.LOAD_ENCODER),
+                    lambda _msg: None,
+                    encoder_qos,
+                    raw=True,
+                )
             duration = self.params.realtime_duration
             size = math.ceil(duration / c.dt) + 16 if duration > 0 else TICK_RING
             self.loop = RealtimeLoop(self.params.realtime, self.period_ns, size, ring=True)
@@ -241,6 +283,11 @@ class ControllerNode(HilcNode):
             self.create_subscription(
                 JointState, names.MOTOR_ENCODER, on_encoder, encoder_qos, raw=self.serialized
             )
+            self.create_subscription(String, names.STOP, self._on_stop, topic_profile(names.STOP))
+            if self._bound_l < math.inf:
+                self.create_subscription(
+                    JointState, names.LOAD_ENCODER, self._on_load, encoder_qos, raw=True
+                )
             # The lockstep watchdog runs in the executor; a quarter of the timeout keeps
             # the detection delay within 1.25 timeouts at negligible cost.
             self.create_timer(max(self.params.watchdog_timeout / 4.0, 1e-3), self._watchdog)
@@ -250,8 +297,42 @@ class ControllerNode(HilcNode):
             f"{self._limit.tolist()} N m, watchdog {self.params.watchdog_timeout} s"
         )
 
+    def _configure_drive(self) -> None:
+        """``interface: drive``: the drive's stream, its commands, the trials made here."""
+        if not self.realtime:
+            raise ConfigError(
+                f"{names.CONTROLLER}.mode: expected realtime with interface drive (a drive "
+                "is real time by nature: the controller steps on its samples), got lockstep"
+            )
+        self.create_subscription(
+            Float64MultiArray,
+            names.NEXT_TRIAL,
+            self._on_next_trial,
+            reader_profile(names.NEXT_TRIAL),
+        )
+        self._armed_pub = self.create_publisher(
+            UInt32, names.ARMED_TRIAL, topic_profile(names.ARMED_TRIAL)
+        )
+        self.serialized = cdr.usable(self.log.warning)
+        if not self.serialized:
+            raise ConfigError(
+                "interface drive: the serialized fast path disagrees with rclpy here, and "
+                "the drive loop has no other"
+            )
+        self.drive = DriveLink(self)
+        self.log.info(
+            f"controller configured: interface drive, {self.n_joints} joint(s), "
+            f"{self.n_samples} samples per trial, dt = {self.common.dt} s, torque limit "
+            f"{self._limit.tolist()} N m, watchdog {self.common.drive.watchdog_timeout} s, "
+            f"safety {self.params.safety}"
+        )
+
     def deactivate(self) -> None:
         # Leave the plant with zero torque, as a deactivated effort controller would.
+        if self.drive is not None:
+            if self.drive.sequencer.engaged:
+                self.drive._publish_command(self._zero, None)
+            return
         self._publish_torque(self._zero, None)
 
     # ------------------------------------------------------------------ inputs
@@ -269,6 +350,39 @@ class ControllerNode(HilcNode):
         self._armed_pub.publish(UInt32(data=ff.trial_id))
         self.log.info(f"trial {ff.trial_id} arrays received; active from the next sample 0")
         self.diagnostics.publish()
+
+    def _on_stop(self, msg: Any) -> None:
+        """``controller/stop``: a signed stop ends the running trial at the next sample."""
+        if self.token.accepts(str(msg.data)):
+            self._stop_requested = True
+
+    def _on_load(self, raw: bytes) -> None:
+        """The latest load sample, for the load-error bound (never fed back)."""
+        try:
+            ns, position = cdr.parse_joint_state(raw)
+            k = sample_of_ns(ns, self.period_ns)
+        except (ValueError, MessageError):
+            return
+        if len(position) == self.n_joints and k >= self._load_k:
+            self._load_k = k
+            self._load[:] = position
+
+    def _poll_realtime_inputs(self) -> None:
+        """Real time: take the stop and the load samples that came (no executor)."""
+        sub = self._stop_sub_rt
+        if sub is not None:
+            got = sub.handle.take_message(String, True)
+            while got is not None:
+                with contextlib.suppress(MessageError):
+                    if self.token.accepts(str(cdr.deserialize(got[0], String).data)):
+                        self._stop_requested = True
+                got = sub.handle.take_message(String, True)
+        sub = self._load_sub_rt
+        if sub is not None:
+            got = sub.handle.take_message(JointState, True)
+            while got is not None:
+                self._on_load(got[0])
+                got = sub.handle.take_message(JointState, True)
 
     def _encoder_callback(
         self, decode: Callable[[Any], Decoded], on_sample: Callable[[int, Sequence[float]], None]
@@ -358,6 +472,8 @@ class ControllerNode(HilcNode):
         self.controller.reset()
         self.counters.trials_started += 1
         self._watchdog_in_trial = False
+        self._aborted = False
+        self._stop_requested = False
 
     def compute(self, k: int, position: Sequence[float] | FloatArray) -> FloatArray:
         """The torque command of one sample: ``limit(C(qmd_bar[k] - q_m) + tau_ff[k])``.
@@ -389,11 +505,63 @@ class ControllerNode(HilcNode):
             self.counters.zero_no_arrays += 1
             return self._zero
         self._active_used = True
+        if self._aborted:  # the rest of an aborted trial: hold where it was ended
+            return self._hold_law(position)
         np.subtract(self._reference[k], position, out=self._error)
+        if (
+            self._stop_requested
+            or np.max(np.abs(self._error)) > self._bound_m
+            or (self._bound_l < math.inf and self._load_violated(k))
+        ):
+            return self._abort(k, position)
         total = np.add(self.controller.step(self._error), self._feedforward[k], out=self._total)
         u = np.clip(total, self._neg_limit, self._limit, out=self._command_out)
         if np.not_equal(u, total, out=self._clipped).any():
             self.counters.torque_limited += 1
+        return u
+
+    def _load_violated(self, k: int) -> bool:
+        """Whether the newest load sample (this one or the one before) is out of bounds."""
+        j = self._load_k
+        if j < 0 or j > k or j < k - 1 or j >= self._q_ld.shape[1]:
+            return False
+        return bool(np.max(np.abs(self._q_ld[:, j] - self._load)) > self._bound_l)
+
+    def _abort(self, k: int, position: Sequence[float] | FloatArray) -> FloatArray:
+        """End the running trial at sample k: hold its reference there, no feedforward.
+
+        joint_sim goes on to the trial's end (it makes the trials); the recorder closes the
+        bag as aborted on the event, and nothing is learned from it.
+        """
+        if self._stop_requested:
+            reason, text = "stop", "a stop was requested"
+            self.counters.stops += 1
+        elif np.max(np.abs(self._error)) > self._bound_m:
+            worst = float(np.max(np.abs(self._error)))
+            reason = "motor_error"
+            text = f"motor error {worst:.4g} rad > max_motor_error {self._bound_m:g} rad"
+        else:
+            worst = float(np.max(np.abs(self._q_ld[:, self._load_k] - self._load)))
+            reason = "load_error"
+            text = f"load error {worst:.4g} rad > max_load_error {self._bound_l:g} rad"
+        self._stop_requested = False
+        self._aborted = True
+        self.counters.trials_aborted += 1
+        self._hold[:] = self._reference[k]
+        ff = self._active_ff
+        if ff is not None and self._window_pub is not None:
+            event = window.WindowEvent(
+                ff.trial_id, window.ABORT, k * self.period_ns, k, reason, text
+            )
+            self._window_pub.publish(String(data=event.label(self.token)))
+        return self._hold_law(position)
+
+    def _hold_law(self, position: Sequence[float] | FloatArray) -> FloatArray:
+        """C holding the reference where the trial was ended, no feedforward."""
+        np.subtract(self._hold, position, out=self._error)
+        u: FloatArray = np.clip(
+            self.controller.step(self._error), self._neg_limit, self._limit, out=self._command_out
+        )
         return u
 
     # ------------------------------------------------------------------ answering
@@ -452,12 +620,18 @@ class ControllerNode(HilcNode):
 
     # ------------------------------------------------------------------ realtime
     def run(self, executor: Executor) -> None:
-        """Lockstep: spin the executor. Realtime: the loop, serving the executor when idle."""
+        """Lockstep: spin the executor. Realtime: the loop, serving the executor when idle.
+        A drive: the loop on the drive's stream (:class:`.drive.DriveLink`)."""
         if not self.realtime:
             spin(self, executor, STOP)
             return
         executor.add_node(self)
         try:
+            if self.drive is not None:
+                self.drive.run(executor)
+                if not self.stopping:
+                    self.flush_diagnostics()
+                return
             self.run_realtime(executor)
             if not self.stopping:
                 self.flush_diagnostics()
@@ -507,6 +681,7 @@ class ControllerNode(HilcNode):
                     continue
                 now = time.monotonic_ns()
                 answered = counters.answered
+                self._poll_realtime_inputs()
                 on_encoder(data)  # decode, check, compute, publish: self._answer
                 if counters.answered == answered:
                     continue  # invalid, or inactive: counted by the callback
@@ -589,6 +764,8 @@ class ControllerNode(HilcNode):
         if self.realtime:
             values.update(self._stats if self.rt_finished else self.tick_statistics())
             values["finished"] = str(self.rt_finished).lower()
+        if self.drive is not None:
+            values.update(self.drive.values())
         return values
 
     def _status(self) -> Status:
@@ -613,6 +790,9 @@ class ControllerNode(HilcNode):
 
     def close(self) -> None:
         """Release the real-time loop's waiter and companion node."""
+        if self.drive is not None:
+            self.drive.close()
+            self.drive = None
         if self._waiter is not None:
             self._waiter.close()
             self._waiter = None

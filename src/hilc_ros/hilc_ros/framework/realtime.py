@@ -123,6 +123,32 @@ class SampleWaiter:
             self.taken += 1
         return newest
 
+    def take_into(self, pending: list[Any], limit: int) -> int:
+        """Take the pending messages, oldest first, into ``pending`` (cleared first); at
+        most ``limit``, older ones beyond it counted in :attr:`dropped`.
+
+        For a loop that must see every sample (a controller's state, stepped once per
+        sample, stays that of the samples it was stepped with) even when it answers only
+        the newest.
+
+        Returns
+        -------
+        int
+            How many were taken into ``pending``.
+        """
+        take = self._handle.take_message
+        pending.clear()
+        while True:
+            got = take(self._msg_type, self._raw)
+            if got is None:
+                break
+            self.taken += 1
+            if len(pending) >= limit:
+                pending.pop(0)
+                self.dropped += 1
+            pending.append(got[0])
+        return len(pending)
+
     def wake(self) -> None:
         """Make a current or the next :meth:`wait` return (from any thread)."""
         self._guard.trigger_guard_condition()

@@ -21,13 +21,14 @@ from hilc_core.ilc import (
     initial_state,
     make_learner,
     parse_setting,
+    skip_trial,
     update,
 )
-from hilc_core.metrics import TrialMetrics, trial_metrics
+from hilc_core.metrics import TrialMetrics, aborted_metrics, trial_metrics
 from hilc_core.params import CommonParams
 from hilc_core.types import FloatArray
 
-from ..bag import RecordedTrial, read_trial
+from ..bag import RecordedTrial, TrialAbortedError, read_trial
 from .config import LearnerParams
 from .state import (
     DEFAULT_METRICS_FILE,
@@ -57,14 +58,14 @@ class LearnStep:
     state
         The new learner state.
     diagnostics
-        What the update measured.
+        What the update measured (None for an aborted trial: there was no update).
     metrics
         The trial's metrics (the metrics file's line).
     """
 
     feedforward: Feedforward
     state: LearnerState
-    diagnostics: Diagnostics
+    diagnostics: Diagnostics | None
     metrics: TrialMetrics
 
 
@@ -262,11 +263,50 @@ class LearnerSession:
             If the state cannot be written.
         """
         key = _bag_key(bag)
-        recorded = self.read(key)
+        try:
+            recorded = self.read(key)
+        except TrialAbortedError as aborted:
+            if aborted.trial_id != self.state.next_trial_id:
+                raise
+            return self._skip(key, aborted)
         if recorded.quality.summary():
             self.log(f"trial {recorded.trial_id} ({key}): {recorded.quality.summary()}")
         limit = np.asarray(self.common.feedback.torque_limit, dtype=float)
         step = learn_step(recorded, self.state, self.learner, key, torque_limit=limit)
+        self._commit(key, step)
+        if step.diagnostics is not None and step.diagnostics.monitor is not None:
+            self.log(step.diagnostics.monitor.line())
+        if step.metrics.change_scale is not None:
+            self.log(
+                f"trial {step.metrics.trial_id}: the change bounds (max_reference_change "
+                f"{self.learner.max_reference_change:g} rad, max_torque_change "
+                f"{self.learner.max_torque_change:g} N m) scaled the update by "
+                f"{'/'.join(f'{v:.3g}' for v in step.metrics.change_scale)}"
+            )
+        return step
+
+    def _skip(self, key: str, aborted: TrialAbortedError) -> LearnStep:
+        """An aborted trial's bag: nothing learned; the next trial runs with good arrays.
+
+        An error bound that was left makes the trial's arrays suspect: the next trial runs
+        with the best completed trial's (:func:`hilc_core.ilc.skip_trial`); after a stop
+        or a lost drive it repeats the same arrays.
+        """
+        revert = aborted.reason in ("motor_error", "load_error")
+        cause = f"{aborted.reason or 'aborted'} at sample {aborted.sample}"
+        if aborted.text:
+            cause += f": {aborted.text}"
+        ff, state, event = skip_trial(self.learner, self.state, cause, revert)
+        metrics = aborted_metrics(
+            aborted.trial_id, self.common.n_joints, cause, event.action, source=key
+        )
+        step = LearnStep(ff, state, None, metrics)
+        self._commit(key, step)
+        self.log(event.line())
+        return step
+
+    def _commit(self, key: str, step: LearnStep) -> None:
+        """Persist the step's state (the commit point), then its metrics line."""
         processed = [*self.processed, key]
         save_state(
             self.state_dir,
@@ -279,9 +319,6 @@ class LearnerSession:
         self.state = step.state
         self.processed = processed
         append_metrics(self.metrics_file, step.metrics)
-        if step.diagnostics.monitor is not None:
-            self.log(step.diagnostics.monitor.line())
-        return step
 
     def close(self) -> None:
         """Release the state directory."""

@@ -247,6 +247,67 @@ def _walk_joint_state(data: bytes, names: bool) -> tuple[int, list[str], list[fl
         raise ValueError(f"not a serialized JointState ({exc})") from None
 
 
+class JointStateArrays:
+    """A serialized JointState read in one pass: stamp, where its names are, every array.
+
+    A drive's JointState carries the same names in every message; the hot path compares
+    their bytes (:attr:`names_bytes`) with the ones it resolved the mapping against
+    instead of decoding the strings at every sample.
+
+    Attributes
+    ----------
+    stamp_ns
+        ``header.stamp`` [ns].
+    names_bytes
+        The CDR of the ``name`` sequence (count and strings).
+    position, velocity, effort
+        The arrays (empty where the message has none).
+    """
+
+    __slots__ = ("effort", "names_bytes", "position", "stamp_ns", "velocity")
+
+    def __init__(self, data: bytes) -> None:
+        try:
+            e = _endian(data)
+            sec, nsec = struct.unpack_from(e + "iI", data, 4)
+            o = 12
+            (length,) = struct.unpack_from(e + "I", data, o)  # header.frame_id
+            o = _align(o + 4 + length, 4)
+            start = o
+            (n_names,) = struct.unpack_from(e + "I", data, o)
+            o += 4
+            for _ in range(n_names):
+                o = _align(o, 4)
+                (length,) = struct.unpack_from(e + "I", data, o)
+                o += 4 + length
+            self.names_bytes = data[start:o]
+            arrays: list[list[float]] = []
+            for _ in range(3):
+                o = _align(o, 4)
+                (count,) = struct.unpack_from(e + "I", data, o)
+                o += 4
+                values: list[float] = []
+                if count:
+                    o = _align(o, 8)
+                    values = list(struct.unpack_from(f"{e}{count}d", data, o))
+                    o += 8 * count
+                arrays.append(values)
+        except (struct.error, IndexError) as exc:
+            raise ValueError(f"not a serialized JointState ({exc})") from None
+        self.stamp_ns = sec * 1_000_000_000 + nsec
+        self.position, self.velocity, self.effort = arrays
+
+    def field(self, name: str) -> list[float]:
+        """One of the arrays by its field name (``position``, ``velocity``, ``effort``)."""
+        values: list[float] = getattr(self, name)
+        return values
+
+    @staticmethod
+    def names_of(data: bytes) -> list[str]:
+        """The joint names of a serialized JointState (decoded: off the hot path)."""
+        return _walk_joint_state(data, names=True)[1]
+
+
 def joint_state_stamp_ns(raw: bytes | memoryview) -> int:
     """``header.stamp`` [ns] of a serialized ``sensor_msgs/JointState``, without decoding it.
 
@@ -388,6 +449,15 @@ def self_check() -> None:
     js.header.stamp.sec, js.header.stamp.nanosec = 4, 5
     js.header.frame_id = "xyz"
     data = serialize_message(js)
+    full = JointState(name=["m", "l"], position=[1.0, 2.0], velocity=[3.0, 4.0], effort=[5.0, 6.0])
+    full.header.stamp.sec, full.header.stamp.nanosec = 7, 8
+    read = JointStateArrays(serialize_message(full))
+    if (
+        read.stamp_ns != 7_000_000_008
+        or (read.position, read.velocity, read.effort) != ([1.0, 2.0], [3.0, 4.0], [5.0, 6.0])
+        or JointStateArrays.names_of(serialize_message(full)) != ["m", "l"]
+    ):
+        raise ValueError("JointState array reader disagrees with rclpy")
     if parse_joint_state(data) != (4_000_000_005, [1.5, -2.25]) or parse_joint_state_named(
         data
     ) != (4_000_000_005, ["a", "bcde"], [1.5, -2.25]):
@@ -412,6 +482,7 @@ def usable(warn: Callable[[str], object] | None = None) -> bool:
 
 
 __all__ = [
+    "JointStateArrays",
     "JointStateTemplate",
     "deserialize",
     "exact",

@@ -35,6 +35,9 @@ GROUND_TRUTH = "joint_sim/ground_truth"
 TRIAL_DONE = "joint_sim/trial_done"
 TORQUE_COMMAND = "controller/torque_command"
 ARMED_TRIAL = "controller/armed_trial"
+TRIAL_WINDOW = "controller/trial_window"
+DRIVE_STATUS = "controller/drive_status"
+STOP = "controller/stop"
 NEXT_TRIAL = "learner/next_trial"
 TRIAL_RECORDED = "recorder/trial_recorded"
 TRIAL_PERMIT = "orchestrator/trial_permit"
@@ -95,6 +98,7 @@ class Service:
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 FLOAT64_MULTI_ARRAY = "std_msgs/msg/Float64MultiArray"
+STRING = "std_msgs/msg/String"
 
 #: The protocol's topics, by name.
 TOPICS: dict[str, Topic] = {
@@ -143,6 +147,29 @@ TOPICS: dict[str, Topic] = {
             "the trial whose arrays the controller holds for its next trial start",
         ),
         Topic(
+            TRIAL_WINDOW,
+            STRING,
+            Qos.EVENT,
+            CONTROLLER,
+            "drive: a trial's window, trial=<id> event=start|end|abort|failed with the drive "
+            "stamps that bound it (the controller numbers a drive's samples itself)",
+        ),
+        Topic(
+            DRIVE_STATUS,
+            STRING,
+            Qos.LATCHED,
+            CONTROLLER,
+            "drive: ok | <what was checked>, or error | <one line>: whether the drive's "
+            "stream and command controller are what the mapping says",
+        ),
+        Topic(
+            STOP,
+            STRING,
+            Qos.EVENT,
+            ORCHESTRATOR,
+            "stop run=<token>: end the running trial at once and hold (any mode; signed)",
+        ),
+        Topic(
             NEXT_TRIAL,
             FLOAT64_MULTI_ARRAY,
             Qos.LATCHED,
@@ -162,7 +189,7 @@ TOPICS: dict[str, Topic] = {
             Qos.LATCHED,
             ORCHESTRATOR,
             "trial=<id> run=<token>: the one trial the run's orchestrator lets joint_sim "
-            "start next (once)",
+            "(with a drive: the controller) start next (once)",
         ),
         Topic(
             DIAGNOSTICS,
@@ -215,7 +242,7 @@ def node_topics(node: str) -> tuple[list[Topic], list[Topic], list[Service]]:
 #: Who subscribes to what (the graph's edges; the controller never sees the load side).
 SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
     JOINT_SIM: (TORQUE_COMMAND, TRIAL_PERMIT),
-    CONTROLLER: (MOTOR_ENCODER, NEXT_TRIAL),
+    CONTROLLER: (MOTOR_ENCODER, NEXT_TRIAL, TRIAL_PERMIT, STOP),
     RECORDER: (
         MOTOR_ENCODER,
         LOAD_ENCODER,
@@ -223,6 +250,7 @@ SUBSCRIPTIONS: dict[str, tuple[str, ...]] = {
         TORQUE_COMMAND,
         TRIAL_DONE,
         NEXT_TRIAL,
+        TRIAL_WINDOW,
     ),
     LEARNER: (TRIAL_RECORDED,),
 }
@@ -232,6 +260,7 @@ __all__ = [
     "ARMED_TRIAL",
     "CONTROLLER",
     "DIAGNOSTICS",
+    "DRIVE_STATUS",
     "GROUND_TRUTH",
     "JOINT_SIM",
     "LEARNER",
@@ -248,12 +277,15 @@ __all__ = [
     "RESET",
     "SERVICES",
     "START_TRIAL",
+    "STOP",
+    "STRING",
     "SUBSCRIPTIONS",
     "TOPICS",
     "TORQUE_COMMAND",
     "TRIAL_DONE",
     "TRIAL_PERMIT",
     "TRIAL_RECORDED",
+    "TRIAL_WINDOW",
     "Qos",
     "Service",
     "Topic",

@@ -75,13 +75,29 @@ def reader_profile(topic: str, n_samples: int = 0) -> QoSProfile:
     return qos
 
 
+def drive_profile(reliable: bool, n_samples: int = 0) -> QoSProfile:
+    """The QoS of hilc's readers of a drive's topics and of its command writer.
+
+    VOLATILE and KEEP_LAST with a trial of history, as the per-sample topics; RELIABLE
+    (it matches ros2_control's SystemDefaultsQoS writers and lets the DDS repair a lost
+    sample) unless the drive publishes best effort, which a reliable reader would not
+    match (``drive.reliable: false``).
+    """
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth(Qos.SAMPLE, n_samples),
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+
+
 def bag_profile(topic: str, n_samples: int) -> BagQos:
     """What a bag's metadata records as the offered QoS of a protocol topic's publisher.
 
     DDS discovery does not carry a writer's history and depth (rmw reports UNKNOWN, 0), so
     a recorder states the protocol's, which ``ros2 bag play`` then offers again.
     """
-    kind = TOPICS[topic].qos
+    kind = TOPICS[topic].qos if topic in TOPICS else Qos.SAMPLE  # a drive's: per sample
     return BagQos(
         QosHistory.KEEP_LAST,
         depth(kind, n_samples),
@@ -130,6 +146,7 @@ __all__ = [
     "INFINITE",
     "bag_profile",
     "depth",
+    "drive_profile",
     "duration_to_qos_time",
     "offered_profile",
     "profile",

@@ -9,6 +9,10 @@ from dataclasses import dataclass
 
 from hilc_core.config import param
 
+#: The start of the error line logged when a bag cannot be written (the orchestrator
+#: watches for it: hilc_experiment.orchestrate.driver.RECORDER_FAILED).
+RECORD_FAILED = "cannot record trial"
+
 
 @dataclass(frozen=True)
 class RecorderParams:
@@ -23,4 +27,4 @@ class RecorderParams:
     )
 
 
-__all__ = ["RecorderParams"]
+__all__ = ["RECORD_FAILED", "RecorderParams"]

@@ -53,14 +53,12 @@ from std_srvs.srv import Trigger
 from .. import bag
 from ..framework import ERROR, OK, WARN, HilcNode, NodeSpec, Status, guarded
 from ..framework import main as run_node
-from ..protocol import MessageError, cdr, labels, names, unpack_feedforward
+from ..protocol import MessageError, cdr, labels, names, unpack_feedforward, window
 from ..protocol.qos import bag_profile, offered_profile, reader_profile, topic_profile
 from ..protocol.stamps import dt_ns
-from .config import RecorderParams
+from .config import RECORD_FAILED, RecorderParams
+from .drive import DriveRecorder
 
-#: The start of the error line logged when a bag cannot be written (the orchestrator
-#: watches for it: hilc_experiment.orchestrate.driver.RECORDER_FAILED).
-RECORD_FAILED = "cannot record trial"
 #: How often the completion deadline is checked [s].
 TIMEOUT_CHECK_PERIOD = 0.05
 
@@ -165,10 +163,14 @@ class RecorderNode(HilcNode):
         self.topics = list(bag.RECORDED_TOPICS)
         if self.params.record_ground_truth:
             self.topics.append(names.GROUND_TRUTH)
+        # the controller's abort of a trial (a safety rule, a stop) is part of its record
+        self.topics.append(names.TRIAL_WINDOW)
         #: Every recorded topic with one message per sample: a bag is complete when each
         #: holds them all.
         self.sample_topics = [t for t in self.topics if names.TOPICS[t].qos is names.Qos.SAMPLE]
         self._recorded_pub: Any = None
+        #: The drive mode (``interface: drive``), else None.
+        self.drive: DriveRecorder | None = None
         self.diagnostics.add("recording", self._status)
 
     # ------------------------------------------------------------------ lifecycle
@@ -181,6 +183,21 @@ class RecorderNode(HilcNode):
             reader_profile(names.NEXT_TRIAL),
             raw=True,
         )
+        self._recorded_pub = self.create_publisher(
+            String, names.TRIAL_RECORDED, topic_profile(names.TRIAL_RECORDED)
+        )
+        if self.common.interface == "drive":
+            self.drive = DriveRecorder(self)
+            self.topics = list(self.drive.topics)
+            self.create_service(Trigger, names.RECORD_START, self._on_start)
+            self.create_service(Trigger, names.RECORD_STOP, self._on_stop)
+            self.create_timer(TIMEOUT_CHECK_PERIOD, guarded(self, self.drive.on_timer))
+            self.log.info(
+                f"recorder configured: interface drive, bags in {self.output_dir}, topics "
+                f"{', '.join(self.topics)}, {self.n_samples} samples per trial, completion "
+                f"timeout {self.params.completion_timeout} s"
+            )
+            return
         self._sample_subs: dict[str, Any] = {}
         for topic in (names.MOTOR_ENCODER, names.LOAD_ENCODER, names.GROUND_TRUTH):
             if topic in self.topics:
@@ -205,8 +222,12 @@ class RecorderNode(HilcNode):
             topic_profile(names.TRIAL_DONE),
             raw=True,
         )
-        self._recorded_pub = self.create_publisher(
-            String, names.TRIAL_RECORDED, topic_profile(names.TRIAL_RECORDED)
+        self.create_subscription(
+            String,
+            names.TRIAL_WINDOW,
+            guarded(self, self._on_window),
+            topic_profile(names.TRIAL_WINDOW),
+            raw=True,
         )
         self.create_service(Trigger, names.RECORD_START, self._on_start)
         self.create_service(Trigger, names.RECORD_STOP, self._on_stop)
@@ -245,6 +266,8 @@ class RecorderNode(HilcNode):
         """Open the bag of the latest trial; (False, why) if it cannot be."""
         if not self._active:
             return False, "refused: the recorder is not active"
+        if self.drive is not None:
+            return self.drive.arm()
         if self._next is None:
             return False, (
                 f"refused: no valid {names.NEXT_TRIAL} has arrived, so which trial to "
@@ -363,6 +386,22 @@ class RecorderNode(HilcNode):
             b.mark(names.TORQUE_COMMAND, k)
             self._check(b)
 
+    def _on_window(self, raw: bytes) -> None:
+        """joint_sim makes the trials; the controller may abort one (a safety rule, a
+        stop): its bag closes at once, marked aborted, and is announced (the learner then
+        learns nothing from it)."""
+        b = self._bag
+        if b is None:
+            return
+        try:
+            event = window.parse_window(str(cdr.deserialize(raw, String).data), self.token)
+        except MessageError:
+            return
+        if event.event != window.ABORT or event.trial_id != b.trial_id:
+            return
+        if self._write(b, names.TRIAL_WINDOW, (event.samples or 0) * self.period_ns, raw):
+            self._close("abort")
+
     def _on_trial_done(self, raw: bytes) -> None:
         b = self._bag
         if b is None:
@@ -470,13 +509,18 @@ class RecorderNode(HilcNode):
 
     def close(self) -> None:
         """On shutdown: close an open bag so that what was recorded is kept."""
+        if self.drive is not None:
+            self.drive.close()
         if self._bag is not None:
             self._close("shutdown", announce=False)
 
     def _status(self) -> Status:
         b = self._bag
+        recording = None if b is None else b.trial_id
+        if self.drive is not None:
+            recording = self.drive.recording
         values = {
-            "recording": "none" if b is None else str(b.trial_id),
+            "recording": "none" if recording is None else str(recording),
             "bags_complete": self.bags_complete,
             "bags_incomplete": self.bags_incomplete,
             "dropped_outside_a_bag": self.dropped,

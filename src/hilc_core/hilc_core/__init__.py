@@ -50,7 +50,7 @@ from .convergence import (
     setting_beta,
     uncertainty_analysis,
 )
-from .drive import DriveMap, DriveParams, MappingError, SampleGrid, align_stamps, median_rate
+from .drive import DriveMap, DriveParams, MappingError, SampleGrid, align_stamps, stream_rate
 from .following import FollowingFilters, following_filters
 from .homing import HomingParams, SettleWindow, homing_reference
 from .identification import (
@@ -219,7 +219,6 @@ __all__ = [
     "make_controller",
     "make_learner",
     "make_loop",
-    "median_rate",
     "node_config",
     "nominal_models",
     "paper_gains",
@@ -238,6 +237,7 @@ __all__ = [
     "sign_corners",
     "skip_trial",
     "state_space",
+    "stream_rate",
     "to_params",
     "trial_metrics",
     "uncertainty_analysis",

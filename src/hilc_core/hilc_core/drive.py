@@ -143,7 +143,8 @@ class DriveParams:
     )
     rate_tolerance: float = param(
         0.01,
-        "the drive's sample rate (median stamp difference) may differ from 1/dt by this "
+        "the drive's sample rate (its stamps' differences, gaps left out) may differ from "
+        "1/dt by this "
         "fraction [-]",
         lo=1e-6,
         hi=0.5,
@@ -474,17 +475,21 @@ def align_stamps(
     return np.asarray(index[nearest] + periods, dtype=np.int64)
 
 
-def median_rate(stamps_ns: Sequence[int] | IntArray) -> float:
-    """The sample rate of a stream [Hz] from the median difference of its stamps.
+def stream_rate(stamps_ns: Sequence[int] | IntArray) -> float:
+    """The sample rate of a stream [Hz]: its messages over the time they span, gaps left out.
 
-    The median ignores a few dropped samples and late stamps; duplicated stamps (a zero
-    difference) are left out.
+    A gap (a difference over 1.5 times the median difference: samples the drive did not
+    send, a stall of its host) splits the stamps into runs; the rate is the runs'
+    intervals over their spans. Jitter then enters only through each run's ends (0.4 ms
+    over 200 samples at 1 kHz: 0.2 %), and no number of missing samples biases it.
+    Equal stamps (duplicates) are counted once.
     """
-    diffs = np.diff(np.asarray(stamps_ns, dtype=np.int64))
-    diffs = diffs[diffs > 0]
-    if diffs.size == 0:
+    stamps = np.unique(np.asarray(stamps_ns, dtype=np.int64))
+    if stamps.size < 2:
         return math.nan
-    return 1e9 / float(np.median(diffs))
+    diffs = np.diff(stamps)
+    kept = diffs[diffs <= 1.5 * float(np.median(diffs))]
+    return kept.size * 1e9 / float(kept.sum())
 
 
 __all__ = [
@@ -495,5 +500,5 @@ __all__ = [
     "MappingError",
     "SampleGrid",
     "align_stamps",
-    "median_rate",
+    "stream_rate",
 ]

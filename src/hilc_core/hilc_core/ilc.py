@@ -675,7 +675,8 @@ class LearnerState:
         ``sum_j ||e_p,1(j)||^2`` of the first learning trial per joint [rad^2], or None
         before it (the denominator of the gain rule).
     history
-        Load RMS (worst joint, load encoder) of every trial learned from [rad].
+        Load RMS (worst joint, load encoder) of every trial since the first learned from
+        [rad]; NaN for a trial the controller aborted (nothing learned from it).
     since
         Index in ``history`` from which the monitor looks for growth (after its last
         action).
@@ -1036,12 +1037,16 @@ def skip_trial(
         q_r_cutoff_hz=None,
         cause=cause,
     )
+    # the history has an entry per trial (NaN: no figure), so that a trial's index in it
+    # stays its id's; the monitor looks for growth only from the next trial on
+    history = (*state.history, float("nan"))
     new = replace(
         state,
         next_trial_id=trial_id + 1,
         r_q=r_q,
         tau_nl=tau_nl,
-        since=len(state.history),
+        history=history,
+        since=len(history),
         events=(*state.events, event),
     )
     return feedforward(learner, new), new, event

@@ -294,7 +294,9 @@ def test_an_aborted_trial_teaches_nothing_and_the_next_runs_with_good_arrays() -
     ran = [ff0, ff1][best]
     assert np.array_equal(ff3.motor_reference, ran.motor_reference)
     assert np.array_equal(ff3.torque, ran.torque)
-    assert state3.history == state2.history  # nothing of trial 2 was learned
+    assert state3.history[:-1] == state2.history  # nothing of trial 2 was learned
+    assert math.isnan(state3.history[-1])
+    assert state3.best_rms == state2.best_rms
     assert event.action == "revert"
     assert "aborted" in event.line()
     ff3r, _state3r, event_r = skip_trial(learner, state2, "stop", False)
@@ -304,3 +306,9 @@ def test_an_aborted_trial_teaches_nothing_and_the_next_runs_with_good_arrays() -
     # trial 0 aborted: no completed trial, back to the initial run's arrays
     ff_first, _, _ = skip_trial(learner, state, "watchdog", True)
     assert np.array_equal(ff_first.torque, ff0.torque)
+    # learning goes on after an abort, and the best trial is still found by its id
+    _, state4, diag4 = update(run_trial(plant, controller, ff3).data, state3, learner)
+    assert state4.next_trial_id == 4
+    assert diag4.trial_id == 3
+    assert state4.best_rms is not None
+    assert state4.best_rms <= state2.best_rms

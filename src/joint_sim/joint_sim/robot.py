@@ -43,8 +43,11 @@ Cycle c is due at ``t_start + c / update_rate`` (absolute deadlines,
 
 A command that answers the state of cycle k therefore acts over [k+1, k+2] at the
 earliest and is the motor effort of cycle k+2: one sample later than hilc's lockstep.
-A cycle that begins late (more than one period after its deadline) is counted, never
-skipped: the plant advances one sample per cycle and the stamps stay on the grid.
+A cycle that begins more than half a period late is counted (``late_cycles``); whole
+periods late, the cycles in between did not happen (``skipped_cycles``): the plant, which
+lives in wall time, went on under the command in force, and nothing was read, taken or
+published for them (to the controller, samples the drive did not send). The stamps stay
+on the grid.
 
 The loop is one thread, the main one: it takes the commands from the subscription's
 handle itself (rcl's take, no executor; the subscription is in a callback group no
@@ -152,7 +155,9 @@ class DriveCounters:
     cycles
         Cycles run (plant samples integrated).
     late_cycles
-        Cycles that began more than one period after their deadline (the node's loop).
+        Cycles that began more than half a period late.
+    skipped_cycles
+        Cycles the loop missed by whole periods: the plant advanced, nothing published.
     dropped_states
         Cycles whose state message was not published (``drop_rate``).
     commands_received
@@ -171,6 +176,7 @@ class DriveCounters:
 
     cycles: int = 0
     late_cycles: int = 0
+    skipped_cycles: int = 0
     dropped_states: int = 0
     commands_received: int = 0
     commands_applied: int = 0
@@ -440,6 +446,16 @@ class DriveCycle:
                 self.counters.max_torque = a
         self.index += 1
         self.counters.cycles += 1
+
+    def skip(self) -> None:
+        """A cycle the controller manager missed (its host ran late): the plant, which
+        lives in wall time, goes on under the command in force; nothing is read, taken or
+        published (to hilc, a sample the drive did not send)."""
+        self.plant.step(self._hold)
+        self._applied = self._hold
+        self.index += 1
+        self.counters.cycles += 1
+        self.counters.skipped_cycles += 1
 
     def run_cycle(self, clock_ns: int | None = None) -> CycleState:
         """:meth:`read` then :meth:`write` (the state returned is the one read)."""
@@ -850,8 +866,20 @@ class EmulatedRobot:
                 deadline = mono0 + c * period
                 sleeper.sleep_until(deadline)
                 woke = mono_now()
+                behind = (woke - deadline) // period
+                if behind > 0:
+                    # Late by whole periods: those cycles did not happen, the plant did not
+                    # wait (ros2_control's loop, catching up, would publish them back to
+                    # back, stamps in the past; a real plant has moved on). Never more than
+                    # the run has left.
+                    if n_cycles >= 0:
+                        behind = min(behind, n_cycles - c - 1)
+                    for _ in range(behind):
+                        drive.skip()
+                    c += behind
+                    deadline += behind * period
                 ticks.record(woke, deadline)
-                if woke - deadline > period:
+                if woke - deadline > period // 2:
                     counters.late_cycles += 1
                 clock_ns = wall_now() if clock else None
                 cycle_ns = clock_ns if clock_ns is not None else drive.cycle_time_ns(c)
@@ -919,7 +947,7 @@ class EmulatedRobot:
             else "no cycle"
         )
         return (
-            f"{c.cycles} cycles, {c.late_cycles} late (lateness p99 "
+            f"{c.cycles} cycles, {c.late_cycles} late, {c.skipped_cycles} skipped (lateness p99 "
             f"{float(ticks.get('late_p99_ms', 0.0)):.3f} ms, max "
             f"{float(ticks.get('late_max_ms', 0.0)):.3f} ms), {c.dropped_states} states dropped; "
             f"commands: {c.commands_received} received, {c.commands_applied} applied, "

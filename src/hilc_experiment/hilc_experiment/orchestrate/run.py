@@ -60,9 +60,9 @@ ROBOTS = ("emulated", "external")
 #: The emulated robot's executable (package joint_sim) and its ground truth's topic.
 EMULATED_ROBOT = "emulated_robot"
 EMULATED_TRUTH = "/emulated_robot/ground_truth"
-#: The SCHED_FIFO priority of the controller and the emulated robot in a drive run, unless
-#: the configuration gives one (where the privilege is missing: a warning, ordinary
-#: scheduling).
+#: The SCHED_FIFO priority of the controller in a drive run (the emulated robot's ten
+#: above), unless the configuration gives one (where the privilege is missing: a warning,
+#: ordinary scheduling).
 DRIVE_PRIORITY = 50
 #: The nodes a drive run starts (the drive takes joint_sim's place).
 DRIVE_NODES = (names.CONTROLLER, names.RECORDER, names.LEARNER)
@@ -130,12 +130,14 @@ def effective_config(
         # ordinary scheduling delays the controller by milliseconds, and the P-PI cascade
         # with a few milliseconds of delay in the loop oscillates in saturation (measured,
         # docs/ROBOT.md). SCHED_FIFO where permitted, a warning where not.
-        for node, priority in (
-            (names.CONTROLLER, merged.controller.realtime.priority),
-            (EMULATED_ROBOT, merged.robot.realtime.priority),
+        # The emulated drive above the controller, as a controller manager is: it must
+        # not wait for the controller's between-sample work (arrays, permits) on a core.
+        for node, priority, default in (
+            (names.CONTROLLER, merged.controller.realtime.priority, DRIVE_PRIORITY),
+            (EMULATED_ROBOT, merged.robot.realtime.priority, DRIVE_PRIORITY + 10),
         ):
             if not priority:
-                own[node] = {**own.get(node, {}), "realtime": {"priority": DRIVE_PRIORITY}}
+                own[node] = {**own.get(node, {}), "realtime": {"priority": default}}
     return merged.updated(own)
 
 

@@ -291,6 +291,14 @@ def _os_error(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
+def warm_up() -> None:
+    """Load the message definitions and type hashes once (about a second): a recorder does
+    it at configure, not while the first trial's samples come in."""
+    for msgtype in ("sensor_msgs/msg/JointState", "std_msgs/msg/Float64MultiArray"):
+        _msgdef(msgtype)
+        _rihs01(msgtype)
+
+
 def _msgdef(msgtype: str) -> str:
     text, _md5 = _typestore().generate_msgdef(msgtype, ros_version=2)
     return str(text)
@@ -504,5 +512,6 @@ __all__ = [
     "torque_cdr",
     "trial_done_cdr",
     "trial_done_stamp_ns",
+    "warm_up",
     "write_trial",
 ]

@@ -17,7 +17,7 @@ With ``interface: drive`` the controller speaks the drive's language (docs/ROBOT
   trial N; the :class:`~.sequencer.DriveSequencer` homes the joint, plays the trial,
   holds; each event goes out on ``controller/trial_window``;
 * it checks the drive before any trial and says so on ``controller/drive_status``
-  (latched): every mapped name in the stream, the stream's rate (median stamp difference)
+  (latched): every mapped name in the stream, the stream's rate (from its stamps, gaps left out)
   equal to 1/dt, and the command controller's ``joints`` parameter (read through its
   parameter service) equal to ``drive.command_joints``. A trial is refused until it is ok;
 * the watchdog: no drive sample for ``watchdog_timeout`` commands ``watchdog_torque``
@@ -34,7 +34,7 @@ import time
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from hilc_core.drive import DriveMap, MappingError, SampleGrid, median_rate
+from hilc_core.drive import DriveMap, MappingError, SampleGrid, stream_rate
 from hilc_core.trajectory import trial_reference
 from rcl_interfaces.srv import GetParameters
 from rclpy.duration import Duration
@@ -187,12 +187,12 @@ class DriveLink:
     def _rate_problem(self) -> str | None:
         if self._n_stamps < RATE_SAMPLES or not math.isnan(self.rate_hz):
             return None
-        self.rate_hz = median_rate(self._stamps)
+        self.rate_hz = stream_rate(self._stamps)
         expected = 1.0 / self.node.common.dt
         if not abs(self.rate_hz / expected - 1.0) <= self.drive.rate_tolerance:
             return (
                 f"{self.drive.state_topic}: the drive publishes at {self.rate_hz:.1f} Hz "
-                f"(median stamp difference over {RATE_SAMPLES} samples), expected "
+                f"(from the stamps of {RATE_SAMPLES} samples, gaps left out), expected "
                 f"{expected:g} Hz (dt = {self.node.common.dt:g} s, drive.rate_tolerance "
                 f"{self.drive.rate_tolerance:g})"
             )

@@ -28,7 +28,10 @@ the trial ran; the drive's stamps stay in the headers.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
+import shutil
 import time
 from collections import deque
 from pathlib import Path
@@ -40,6 +43,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from .. import bag
 from ..framework import guarded
+from ..framework.realtime import gc_paused
 from ..protocol import MessageError, cdr, labels, names, window
 from ..protocol.qos import drive_profile, topic_profile
 from .config import RECORD_FAILED
@@ -49,6 +53,8 @@ if TYPE_CHECKING:
 
 #: Drive messages kept per topic before a trial's start event arrives.
 RING = 2000
+#: Whether collection pauses while a window is recorded (see DriveRecorder._gc).
+GC_OFF = True
 
 
 class _Window:
@@ -98,9 +104,13 @@ class DriveRecorder:
             t: deque(maxlen=RING) for t in self.state_topics
         }
         self._commands: deque[tuple[int, str, bytes]] = deque(maxlen=RING)
-        self.armed: tuple[int, Path] | None = None
+        self.armed: tuple[int, Path, bag.TrialBagWriter] | None = None
         self.window: _Window | None = None
         self.stale_commands = 0
+        #: No garbage collection while a window is recorded: a collection of a process
+        #: with rclpy loaded stalls it for tens of milliseconds, longer than a drive's
+        #: broadcaster keeps samples for a reader that falls behind.
+        self._gc = contextlib.ExitStack()
         qos = drive_profile(self.drive.reliable, c.n_samples)
         self.subs: dict[str, Any] = {}
         for topic in self.state_topics:
@@ -142,7 +152,30 @@ class DriveRecorder:
         path = bag.bag_path(node.output_dir, ff.trial_id)
         if path.exists():
             return False, f"refused: {path} exists already (a bag is never overwritten)"
-        self.armed = (ff.trial_id, path)
+        # Created now, not when the trial starts: creating a bag costs up to a second (the
+        # message definitions), and a drive's broadcaster keeps 10 samples for a reader
+        # that falls behind (ros2_control's SystemDefaultsQoS), so a recorder busy at the
+        # start would lose the trial's first second.
+        custom = bag.trial_custom_data(
+            ff.trial_id, node.common.dt, self.n_samples, node.common.joint_names,
+            node.get_namespace(),
+        )  # fmt: skip
+        custom[bag.KEY_INTERFACE] = "drive"
+        custom[bag.KEY_DRIVE] = json.dumps(to_params(self.drive))
+        try:
+            writer = bag.TrialBagWriter(
+                path,
+                custom,
+                self.topics,
+                n_samples=self.n_samples,
+                namespace=node.get_namespace(),
+                qos={t: node._offered(t) for t in self.topics},
+                msgtypes=self.msgtypes,
+            )
+        except bag.BagError as exc:
+            node.log.error(f"{RECORD_FAILED} {ff.trial_id}: {exc}")
+            return False, f"refused: {exc}"
+        self.armed = (ff.trial_id, path, writer)
         return True, f"recording trial {ff.trial_id} to {path} (when it starts)"
 
     # ------------------------------------------------------------------ inputs
@@ -219,7 +252,7 @@ class DriveRecorder:
             return
         if w is None or w.trial_id != event.trial_id or w.writer is None:
             if event.event == window.FAILED and self.armed and self.armed[0] == event.trial_id:
-                self.armed = None
+                self._disarm()
                 node.log.warning(f"{event.line()}; nothing recorded")
             return
         self._write(w, names.TRIAL_WINDOW, time.time_ns(), raw)
@@ -230,11 +263,20 @@ class DriveRecorder:
         elif event.event == window.ABORT:
             self._close(w, "abort", announce=True)
 
+    def _disarm(self) -> None:
+        """The armed trial will not start: its bag, still empty, is removed."""
+        if self.armed is None:
+            return
+        _trial, path, writer = self.armed
+        self.armed = None
+        with contextlib.suppress(bag.BagError):
+            writer.close()
+        shutil.rmtree(path, ignore_errors=True)
+
     def _open(self, event: window.WindowEvent, raw: bytes) -> None:
         node = self.node
         assert self.armed is not None
-        trial_id, path = self.armed
-        self.armed = None
+        trial_id, path, writer = self.armed
         assert node._next is not None
         ff, next_raw = node._next
         if ff.trial_id != trial_id:
@@ -242,28 +284,15 @@ class DriveRecorder:
                 f"trial {trial_id} started, but the recorder holds trial {ff.trial_id}'s "
                 "arrays; not recorded"
             )
+            self._disarm()
             return
+        self.armed = None
         w = _Window(trial_id, path)
         w.t0 = event.stamp_ns
-        custom = bag.trial_custom_data(
-            trial_id, node.common.dt, self.n_samples, node.common.joint_names, node.get_namespace()
-        )
-        custom[bag.KEY_INTERFACE] = "drive"
-        custom[bag.KEY_DRIVE] = json.dumps(to_params(self.drive))
-        try:
-            w.writer = bag.TrialBagWriter(
-                path,
-                custom,
-                self.topics,
-                n_samples=self.n_samples,
-                namespace=node.get_namespace(),
-                qos={t: node._offered(t) for t in self.topics},
-                msgtypes=self.msgtypes,
-            )
-        except bag.BagError as exc:
-            node.log.error(f"{RECORD_FAILED} {trial_id}: {exc}")
-            return
+        w.writer = writer
         self.window = w
+        if GC_OFF:
+            self._gc.enter_context(gc_paused(collect_before=False, collect_after=False))
         now = time.time_ns()
         self._write(w, names.NEXT_TRIAL, now, next_raw)
         self._write(w, names.TRIAL_WINDOW, now, raw)
@@ -308,6 +337,8 @@ class DriveRecorder:
     def _close(self, w: _Window, reason: str, announce: bool) -> None:
         node = self.node
         self.window = None
+        self._gc.close()
+        gc.collect()  # with the bag closed: no trial's samples are flowing
         if w.writer is None:
             return
         lacking = [
@@ -340,10 +371,11 @@ class DriveRecorder:
         node.diagnostics.publish()
 
     def close(self) -> None:
-        """On shutdown: close an open bag (not announced)."""
+        """On shutdown: close an open bag (not announced); an armed one is removed."""
         w = self.window
         if w is not None:
             self._close(w, "shutdown", announce=False)
+        self._disarm()
 
     @property
     def recording(self) -> int | None:

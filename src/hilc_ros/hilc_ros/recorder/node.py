@@ -187,6 +187,7 @@ class RecorderNode(HilcNode):
             String, names.TRIAL_RECORDED, topic_profile(names.TRIAL_RECORDED)
         )
         if self.common.interface == "drive":
+            bag.warm_up()  # the message definitions, before any trial
             self.drive = DriveRecorder(self)
             self.topics = list(self.drive.topics)
             self.create_service(Trigger, names.RECORD_START, self._on_start)

@@ -41,6 +41,9 @@ Sections (``--only`` selects some):
 6. ``multihost``: ``bench_multihost.run()``, lockstep trials of the whole graph with the
    robot's and the workstation's nodes in two network namespaces (root only; else
    ``skipped``) against all of them in one, in the same run; keys in its docstring.
+7. ``drive``: ``bench_drive.run()``, learning on the emulated ros2_control robot against
+   lockstep in the same run, with stamp jitter and dropped samples, the safety rules'
+   latencies, the command path's delay offline; keys in its docstring.
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ from hilc_ros.protocol.network import TEST_DOMAIN_IDS, configure_ros_network, se
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA = "hilc.bench/1"
-SECTIONS = ("learner", "simulator", "ros_lockstep", "realtime", "main_job", "multihost")
+SECTIONS = ("learner", "simulator", "ros_lockstep", "realtime", "main_job", "multihost", "drive")
 #: Repeats of the learner update (it takes milliseconds).
 LEARNER_REPEATS = 20
 #: CPU busy fraction under which the machine counts as idle before a section.
@@ -174,6 +177,10 @@ def _section(name: str, quick: bool, keep: Path | None) -> dict[str, Any]:
         import bench_multihost
 
         return bench_multihost.run(quick, say, keep)
+    if name == "drive":
+        import bench_drive
+
+        return bench_drive.run(quick, say, keep)
     import bench_mainjob
 
     return bench_mainjob.run(quick, say, keep)
@@ -263,6 +270,50 @@ def goals(sections: dict[str, Any]) -> list[dict[str, Any]]:
             lambda s: s["fraction_of_raw_rate"],
             0.70,
             ">=",
+        ),
+    ]
+    rows += [
+        (
+            "drive: final load RMS / lockstep's (same run)",
+            "drive",
+            lambda s: s["learning"]["final_over_lockstep"],
+            1.5,
+            "<=",
+        ),
+        (
+            "drive, jitter and drops: final load RMS / lockstep's",
+            "drive",
+            lambda s: s["imperfections"]["final_over_lockstep"],
+            1.5,
+            "<=",
+        ),
+        (
+            "drive: |trial 0 RMS / lockstep trial 0's - 1|",
+            "drive",
+            lambda s: abs(s["learning"]["trial0_over_lockstep"] - 1.0),
+            0.05,
+            "<=",
+        ),
+        (
+            "drive: worst start deviation over the hold [load counts]",
+            "drive",
+            lambda s: s["learning"]["worst_start_counts"]["load"],
+            1.0,
+            "<=",
+        ),
+        (
+            "drive: watchdog, last sample to zero torque [ms]",
+            "drive",
+            lambda s: s["safety"]["watchdog_ms"],
+            3.0,
+            "<=",
+        ),
+        (
+            "drive: stop to abort [samples]",
+            "drive",
+            lambda s: s["safety"]["stop_samples"],
+            2.0,
+            "<=",
         ),
     ]
     rows.append(

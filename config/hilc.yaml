@@ -167,7 +167,7 @@ controller:
     watchdog_timeout: 0.05             # s without an encoder sample: zero torque, once
     watchdog_torque: zero              # a drive's watchdog: zero | last (the last command)
     homing:                            # a drive: the planned move to each trial's start
-      max_velocity: 0.2                # rad/s, load side
+      max_velocity: 0.5                # rad/s, load side (the trajectory's bound)
       max_acceleration: 2.0            # rad/s^2
       max_jerk: 50.0                   # rad/s^3
       max_snap: 1000.0                 # rad/s^4

@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import faulthandler
 import gc
 import os
 import resource
@@ -240,6 +241,10 @@ def configure_realtime(
             try:
                 resource.setrlimit(resource.RLIMIT_RTTIME, (us, 2 * us))
                 report.rt_cpu_limit_s = rt_cpu_limit_s
+                # The soft limit's SIGXCPU: every thread's traceback to stderr, so that
+                # what ran without blocking is in the log before the hard limit kills
+                with contextlib.suppress(ValueError, RuntimeError, OSError):
+                    faulthandler.register(signal.SIGXCPU, all_threads=True)
             except (OSError, ValueError) as exc:
                 report.problems.append(f"RLIMIT_RTTIME not set ({exc})")
         try:

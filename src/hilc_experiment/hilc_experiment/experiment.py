@@ -47,7 +47,7 @@ from joint_sim.plant import JointSimulator
 from . import report
 from .bench import package_versions
 from .config import HilcConfig, ModelErrorParams, default_config_path
-from .orchestrate import RunError
+from .orchestrate import MODES, RunError
 from .report import Floor, SettingSeries
 
 
@@ -333,7 +333,10 @@ def run_experiment(
     workers
         Processes of the sweep.
     mode
-        ``lockstep`` or ``realtime``.
+        ``lockstep``, ``realtime`` or ``drive`` (the emulated ros2_control robot in
+        joint_sim's place, in real time: the accurate and the identified case; the model
+        error case's comparison needs the lockstep plant's own disturbance, see
+        docs/ROBOT.md).
     rt_priority
         Real time: SCHED_FIFO priority of joint_sim and the controller (0: ordinary).
     resume
@@ -350,8 +353,8 @@ def run_experiment(
         If the configuration or an argument is invalid.
     """
     start = time.monotonic()
-    if mode not in ("lockstep", "realtime"):
-        raise ConfigError(f"--mode: expected lockstep or realtime, got {mode!r}")
+    if mode not in MODES:
+        raise ConfigError(f"--mode: expected one of {', '.join(MODES)}, got {mode!r}")
     out = Path(out)
     if resume:
         config, iterations, sweep, mode, rt_priority = _resumed_arguments(out)
@@ -392,6 +395,9 @@ def run_experiment(
     }
     all_series: dict[str, dict[str, SettingSeries]] = {}
     case_list = cases(sim, exp.model_error)
+    if mode == "drive":
+        # On the drive: what a lab runs first, the model it has and the model it identifies
+        case_list = [c for c in case_list if c.key == "accurate"]
     if exp.identified:
         from .identify import identified_model
         from .orchestrate import set_aside
@@ -401,12 +407,16 @@ def run_experiment(
             # Deterministic in lockstep: recorded again, it gives the same model.
             set_aside(out, out / "identification")
         try:
+            sim_mode = "realtime" if mode == "drive" else mode
             identification = identified_model(
-                loaded.updated({names.JOINT_SIM: {"mode": mode}, names.CONTROLLER: {"mode": mode}}),
+                loaded.updated(
+                    {names.JOINT_SIM: {"mode": sim_mode}, names.CONTROLLER: {"mode": sim_mode}}
+                ),
                 out / "identification",
                 true=sim.plant,
                 timeout_s=exp.trial_timeout,
                 say=lambda line: say(f"  {line}"),
+                mode="drive" if mode == "drive" else "lockstep",
             )
         except (RunError, BagError, ValueError, OSError) as exc:
             # IdentificationError is a ValueError.
@@ -476,11 +486,12 @@ def run_experiment(
             nulls[f"cases.{case.key}.initial"] = "every setting of the case failed"
         results["cases"][case.key] = case_data
 
-    say(
-        f"robustness view (offline, {ROBUSTNESS_ITERATIONS} iterations, "
-        "the model error's direction)"
-    )
-    results["robustness"] = run_robustness(loaded, exp.settings, say)
+    if mode != "drive":  # offline, the same whatever drives the trials
+        say(
+            f"robustness view (offline, {ROBUSTNESS_ITERATIONS} iterations, "
+            "the model error's direction)"
+        )
+        results["robustness"] = run_robustness(loaded, exp.settings, say)
     if sweep:
         say("robustness sweep (offline, every sign combination of the model error)")
         results["sweep"] = run_sweep(
@@ -623,9 +634,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument(
         "--mode",
-        choices=("lockstep", "realtime"),
+        choices=MODES,
         default="lockstep",
-        help="lockstep (deterministic, the default) or realtime (wall-clock 1 kHz)",
+        help="lockstep (deterministic, the default), realtime (wall-clock 1 kHz) or drive "
+        "(the emulated ros2_control robot: the accurate and the identified case)",
     )
     parser.add_argument(
         "--rt-priority",

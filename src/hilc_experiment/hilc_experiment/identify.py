@@ -68,6 +68,7 @@ from matplotlib.figure import Figure
 from . import report
 from .config import HilcConfig, default_config_path
 from .orchestrate import DEFAULT_TIMEOUT_S, Orchestrator, RunError, effective_config
+from .orchestrate.run import DRIVE_NODES, ROBOTS, emulated_drive, robot_process
 
 #: The excitation's metadata, in the bag directory beside ``metadata.yaml``.
 METADATA_FILE = "identification.json"
@@ -109,10 +110,16 @@ class Recording:
     wall_time_s: float
 
 
-def identification_config(config: HilcConfig, excitation: Excitation, run_dir: Path) -> HilcConfig:
+def identification_config(
+    config: HilcConfig, excitation: Excitation, run_dir: Path, mode: str = "lockstep"
+) -> HilcConfig:
     """The configuration of an identification run: ``config`` with the trial as long as
-    the excitation, lockstep, the bags under ``run_dir`` (see
+    the excitation, in ``mode`` (lockstep by default; ``drive``: on a robot's drive, the
+    trial homed to as any), the bags under ``run_dir`` (see
     :func:`hilc_experiment.orchestrate.effective_config`).
+
+    The excitation has no desired load trajectory, so a load-error bound
+    (``controller.safety.max_load_error``) is off for it; the motor's stays.
 
     Raises
     ------
@@ -121,8 +128,14 @@ def identification_config(config: HilcConfig, excitation: Excitation, run_dir: P
     """
     dt = config.common.dt
     duration = excitation.n_samples * dt
-    overrides = {"/**": {"trajectory": {"duration": duration}}}
-    run = effective_config(config, "none", run_dir, "lockstep", overrides)
+    overrides: dict[str, Any] = {
+        "/**": {"trajectory": {"duration": duration}},
+        names.CONTROLLER: {"safety": {"max_load_error": 0.0}},
+    }
+    if mode == "drive":
+        overrides = {**emulated_drive(config), **overrides}
+        overrides["/**"] = {**emulated_drive(config).get("/**", {}), **overrides["/**"]}
+    run = effective_config(config, "none", run_dir, mode, overrides)
     if run.common.n_samples != excitation.n_samples:
         raise ConfigError(
             f"identification.excitation: {excitation.n_samples} samples of {dt} s do not make "
@@ -201,6 +214,8 @@ def record(
     timeout_s: float = DEFAULT_TIMEOUT_S,
     namespace: str = "/",
     say: Callable[[str], None] = print,
+    mode: str = "lockstep",
+    robot: str = "emulated",
 ) -> Recording:
     """Run one identification trial through the node graph and record it.
 
@@ -217,6 +232,11 @@ def record(
         The graph's namespace.
     say
         Progress lines.
+    mode
+        ``lockstep`` (joint_sim) or ``drive`` (a robot's drive: the controller homes the
+        joint to the excitation's start first, as for any trial).
+    robot
+        ``drive`` mode: ``emulated`` or ``external`` (see :func:`run_trials`).
 
     Returns
     -------
@@ -252,13 +272,21 @@ def record(
         raise ConfigError(f"{run_dir}: already holds bags ({bags}); choose a new run directory")
     for sub in ("bags", "logs"):
         (run_dir / sub).mkdir(parents=True, exist_ok=True)
-    run_config = identification_config(config, excitation, run_dir)
-    run_config.write(run_dir / "params.yaml", "effective parameters of this identification run")
+    run_config = identification_config(config, excitation, run_dir, mode)
+    params = run_config.write(
+        run_dir / "params.yaml", "effective parameters of this identification run"
+    )
     ff = excitation.feedforward(TRIAL_ID, config.common.n_joints)
     started = time.monotonic()
-    say(f"starting {', '.join(NODES)} (logs in {run_dir / 'logs'})")
+    nodes = tuple(n for n in DRIVE_NODES if n != names.LEARNER) if mode == "drive" else NODES
+    say(f"starting {', '.join(nodes)} (logs in {run_dir / 'logs'})")
     orchestrator = Orchestrator(
-        run_dir, timeout_s, nodes=NODES, n_samples=excitation.n_samples, namespace=namespace
+        run_dir,
+        timeout_s,
+        nodes=nodes,
+        n_samples=excitation.n_samples,
+        namespace=namespace,
+        robot=robot_process(run_dir, params, mode, robot),
     )
     with orchestrator:
         from std_msgs.msg import Float64MultiArray
@@ -289,7 +317,7 @@ def record(
         )
         stopped = orchestrator.close()
     failed = [
-        orchestrator.processes[name].describe_exit(code)
+        orchestrator.process(name).describe_exit(code)
         for name, (code, _how) in stopped.items()
         if code != 0
     ]
@@ -539,6 +567,7 @@ def identified_model(
     true: ModelParams | None = None,
     timeout_s: float = DEFAULT_TIMEOUT_S,
     say: Callable[[str], None] = print,
+    mode: str = "lockstep",
 ) -> IdentificationResult:
     """Record an identification trial through the graph and identify the model from it.
 
@@ -552,7 +581,7 @@ def identified_model(
     ConfigError, IdentificationError, BagError, RunError
         As :func:`record` and :func:`fit_bags`.
     """
-    recording = record(config, Path(work_dir) / "record", timeout_s=timeout_s, say=say)
+    recording = record(config, Path(work_dir) / "record", timeout_s=timeout_s, say=say, mode=mode)
     result = fit_bags([recording.bag], config)
     write_outputs(result, Path(work_dir), true)
     return result
@@ -604,6 +633,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             help="longest wait for a step [s]",
         )
         p.add_argument("--namespace", default="/", help="the graph's namespace (default /)")
+        p.add_argument(
+            "--mode",
+            choices=("lockstep", "drive"),
+            default="lockstep",
+            help="lockstep (joint_sim) or drive (a ros2_control drive: homed first; "
+            "docs/ROBOT.md)",
+        )
+        p.add_argument(
+            "--robot",
+            choices=ROBOTS,
+            default="emulated",
+            help="drive mode: emulated (started here) or external (your robot's drive)",
+        )
     fit.add_argument("bags", nargs="+", type=Path, help="identification-trial bag directories")
     fit.add_argument("--out", type=Path, default=Path("."), help="output directory")
     for p in (fit, both):
@@ -624,6 +666,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 timeout_s=args.timeout,
                 namespace=args.namespace,
                 say=lambda line: print(line, flush=True),
+                mode=args.mode,
+                robot=args.robot,
             )
             print(f"identification trial recorded: {recording.bag}")
             if args.command == "run":

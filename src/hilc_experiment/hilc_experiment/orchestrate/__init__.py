@@ -10,7 +10,9 @@ from .driver import DEFAULT_TIMEOUT_S, Orchestrator, write_summary
 from .hosts import ROBOT_NODES, WORKSTATION_NODES, check_attached, node_command
 from .processes import NodeProcess, RunError, find_executable, stop_processes
 from .run import (
+    DRIVE_NODES,
     MODES,
+    ROBOTS,
     RunSummary,
     TrialReport,
     effective_config,
@@ -23,7 +25,9 @@ from .run import (
 
 __all__ = [
     "DEFAULT_TIMEOUT_S",
+    "DRIVE_NODES",
     "MODES",
+    "ROBOTS",
     "ROBOT_NODES",
     "WORKSTATION_NODES",
     "NodeProcess",

@@ -271,6 +271,14 @@ class Orchestrator:
             ros.rclpy.try_shutdown(context=ros.context)
         return result
 
+    def process(self, name: str) -> NodeProcess:
+        """The process of node ``name``, or the emulated robot's (KeyError: neither)."""
+        if name in self.processes:
+            return self.processes[name]
+        if self.robot is not None and self.robot.name == name:
+            return self.robot
+        raise KeyError(name)
+
     @property
     def ros(self) -> _RosHandles:
         """The rclpy objects of the driver node (RunError outside the ``with`` block)."""

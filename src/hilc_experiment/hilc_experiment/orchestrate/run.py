@@ -474,7 +474,7 @@ def run_trials(
         namespace=namespace,
         attached=attached,
         token=token,
-        robot=_robot_process(run_dir, params_file, mode, robot),
+        robot=robot_process(run_dir, params_file, mode, robot),
     )
     try:
         with orchestrator:
@@ -505,7 +505,7 @@ def run_trials(
             stopped = orchestrator.close()
         exit_codes = {name: code for name, (code, _how) in stopped.items()}
         problems = [
-            orchestrator.processes[name].describe_exit(code)
+            orchestrator.process(name).describe_exit(code)
             + ("" if how in ("SIGINT", "exited") else f" (did not stop on SIGINT; sent {how})")
             for name, (code, how) in stopped.items()
             if code != 0 or how not in ("SIGINT", "exited")
@@ -536,7 +536,7 @@ def run_trials(
     )
 
 
-def _robot_process(run_dir: Path, params_file: Path, mode: str, robot: str) -> NodeProcess | None:
+def robot_process(run_dir: Path, params_file: Path, mode: str, robot: str) -> NodeProcess | None:
     """The emulated robot of a drive run on it (None otherwise)."""
     if mode != "drive" or robot != "emulated":
         return None

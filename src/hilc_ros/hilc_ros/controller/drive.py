@@ -155,7 +155,6 @@ class DriveLink:
         duration = node.params.realtime_duration
         size = math.ceil(duration / c.dt) + 16 if duration > 0 else TICK_RING
         self.loop = RealtimeLoop(node.params.realtime, self.period_ns, size, ring=True)
-        self.log.info(f"real-time hardening: {self.loop.harden(self.log.warning)}")
         self.log.info(
             f"drive: state {self.drive.state_topic}"
             + (f", load {self.drive.load_stream}" if self.separate_load else "")
@@ -292,6 +291,11 @@ class DriveLink:
         trial = contextlib.ExitStack()
         if node.params.realtime.gc_off:
             trial.enter_context(gc_paused(collect_before=True, collect_after=True))
+        # Hardened only now, after the start-up's work and the collection: a SCHED_FIFO
+        # process computing for long starves its own DDS threads (the same priority), the
+        # drive's writer then waits for this reader (measured: 333 ms publishes at the
+        # emulated robot), and RLIMIT_RTTIME ends a thread that runs 1 s without blocking.
+        self.log.info(f"real-time hardening: {loop.harden(self.log.warning)}")
         last_ns = start
         served = 0
         self.log.info(

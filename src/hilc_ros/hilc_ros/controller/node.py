@@ -278,7 +278,6 @@ class ControllerNode(HilcNode):
             duration = self.params.realtime_duration
             size = math.ceil(duration / c.dt) + 16 if duration > 0 else TICK_RING
             self.loop = RealtimeLoop(self.params.realtime, self.period_ns, size, ring=True)
-            self.log.info(f"real-time hardening: {self.loop.harden(self.log.warning)}")
         else:
             self.create_subscription(
                 JointState, names.MOTOR_ENCODER, on_encoder, encoder_qos, raw=self.serialized
@@ -664,6 +663,8 @@ class ControllerNode(HilcNode):
         trial = contextlib.ExitStack()
         in_trial = False
         gc.collect()  # the first trial starts with nothing to collect
+        # after the start-up's work (see hilc_ros.controller.drive.DriveLink.run)
+        self.log.info(f"real-time hardening: {loop.harden(self.log.warning)}")
         previous = 0
         start = time.monotonic_ns()
         stop_at = start + int(duration * 1e9) if duration > 0 else 2**63 - 1

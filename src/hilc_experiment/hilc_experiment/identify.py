@@ -637,8 +637,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "--mode",
             choices=("lockstep", "drive"),
             default="lockstep",
-            help="lockstep (joint_sim) or drive (a ros2_control drive: homed first; "
-            "docs/ROBOT.md)",
+            help="lockstep (joint_sim) or drive (a ros2_control drive: homed first; docs/ROBOT.md)",
         )
         p.add_argument(
             "--robot",

@@ -239,6 +239,11 @@ def _safety(tmp: Path, say: Callable[[str], None]) -> dict[str, Any]:
         probe.close()
     m = summary.metrics
     out: dict[str, Any] = {"aborted": [x.aborted for x in m]}
+    # a 2.5 ms watchdog on this non-real-time host also trips when the emulated robot is
+    # late by that much on its own: counted, the trials aborted so are not the measured
+    out["watchdog_trips_not_ours"] = sum(
+        1 for i, x in enumerate(m) if x.aborted.startswith("watchdog") and i != 1
+    )
     # the watchdog: the last sample before the silence, and the zero torque after it
     stop_ns = marks.get("sigstop_ns")
     before = [t for t, _s in probe.samples if stop_ns is not None and t <= stop_ns + 50_000_000]
@@ -255,11 +260,13 @@ def _safety(tmp: Path, say: Callable[[str], None]) -> dict[str, Any]:
         None if zero is None or last_sample is None else (zero - last_sample) * 1e-6
     )
     # the stop: its publication against the drive stamps the probe saw, and the abort
-    abort = next(e for e in _events(summary.bags[2]) if e.event == window.ABORT)
-    start = _events(summary.bags[2])[0]
+    events = _events(summary.bags[2])
+    abort = next((e for e in events if e.event == window.ABORT and e.reason == "stop"), None)
+    start = events[0]
     stop_at = marks.get("stop_ns")
     seen = [s for t, s in probe.samples if stop_at is not None and t <= stop_at]
-    if seen and start.stamp_ns is not None and abort.samples is not None:
+    out["stop_samples"] = None
+    if abort is not None and seen and start.stamp_ns is not None and abort.samples is not None:
         k_stop = round((max(seen) - start.stamp_ns) / 1e6)
         out["stop_samples"] = abort.samples - k_stop
     arrays = [

@@ -107,21 +107,19 @@ def test_a_drives_bag_holds_its_stamps_and_the_controllers_numbering(drive_run: 
     """The bag keeps the drive's JointState messages as they came: wall-clock stamps (and
     log times), the mapped names; every command says which drive stamp it answered, and
     the reader puts the motor angle of exactly that message at the command's sample. The
-    dropped samples (0.1 %) are counted and repaired by the gap policy."""
+    dropped samples are counted and repaired by the gap policy."""
     from rclpy.serialization import deserialize_message
     from rosbags.rosbag2 import Reader
     from sensor_msgs.msg import JointState
 
     summary, started = drive_run
     common = _common(summary.run_dir)
-    lost = 0
     for bag in summary.bags:
         meta = read_metadata(bag)
         assert meta["custom_data"]["hilc.interface"] == "drive"
         start_ns = meta["starting_time"]["nanoseconds_since_epoch"]
         assert started - 5 < start_ns * 1e-9 < time.time()  # real time, not 1970
         trial = read_trial(bag, 1, common.n_samples, common.dt)
-        lost += trial.quality.samples_lost
         by_stamp: dict[int, float] = {}
         answered: dict[int, int] = {}
         with Reader(bag) as reader:
@@ -143,7 +141,9 @@ def test_a_drives_bag_holds_its_stamps_and_the_controllers_numbering(drive_run: 
             if stamp in by_stamp:
                 assert trial.data.motor[0, k] == by_stamp[stamp]
         assert trial.trial_done == common.n_samples
-    assert lost <= 3 * 0.001 * 3 * common.n_samples + 3  # three trials' drops, generously
+        # what the drive did not send (0.1 % dropped, and the cycles this host made it
+        # miss) is counted, motor and load each: the trial's samples not in the bag
+        assert trial.quality.samples_lost == 2 * (common.n_samples - len(by_stamp))
 
 
 def test_safety_on_the_drive_stop_and_watchdog_and_nothing_learned(

@@ -81,13 +81,16 @@ class Bench:
             self.cycle.write()
             self.now += DT
 
-    def trial(self, ff: Any) -> list[dict[str, Any]]:
-        """Request the trial and run until it ends (or is aborted); its samples."""
-        assert self.seq.request(ff, self.now) is None
-        start = len(self.log)
+    def trial(self, ff: Any, request: bool = True) -> list[dict[str, Any]]:
+        """Request the trial (unless requested) and run until it ends (or is aborted); its
+        samples."""
+        if request:
+            assert self.seq.request(ff, self.now) is None
+        start, seen = len(self.log), len(self.seq.events)
         for _ in range(60_000):
             self.run(1)
-            if any(e.event in (window.END, window.ABORT, window.FAILED) for e in self.seq.events):
+            new = self.seq.events[seen:]
+            if any(e.event in (window.END, window.ABORT, window.FAILED) for e in new):
                 break
         return [r for r in self.log[start:] if r["k"] is not None]
 
@@ -210,7 +213,9 @@ def test_a_stop_ends_the_trial_at_the_next_sample_and_holds() -> None:
     assert bench.seq.counts.stops == 1
 
 
-def test_the_watchdog_aborts_a_running_trial_and_fails_homing() -> None:
+def test_the_watchdog_aborts_a_running_trial_and_homing_goes_on() -> None:
+    """Silent during a trial: aborted. Silent during homing: when the drive comes back the
+    move is planned again from where the joint is, and the trial starts as ever."""
     bench = Bench(ControllerParams())
     ff = _ff()
     bench.run(5)
@@ -221,9 +226,12 @@ def test_the_watchdog_aborts_a_running_trial_and_fails_homing() -> None:
     assert bench.seq.events[-1].event == window.ABORT
     assert bench.seq.events[-1].reason == "watchdog"
     assert bench.seq.request(_ff(1), bench.now) is None
+    bench.run(3)
     bench.seq.silent(0)
-    assert bench.seq.events[-1].event == window.FAILED
-    assert bench.seq.events[-1].reason == "watchdog"
+    assert bench.seq.counts.homing_interrupted == 1
+    samples = bench.trial(_ff(1), request=False)
+    assert bench.seq.events[-1].event == window.END
+    assert [r["k"] for r in samples] == list(range(COMMON.n_samples))
 
 
 def test_homing_that_cannot_settle_fails_with_one_line_after_its_timeout() -> None:

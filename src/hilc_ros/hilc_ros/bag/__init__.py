@@ -8,9 +8,9 @@
 """
 
 from . import layout, mcap, reader, writer
-from .errors import BagError
+from .errors import BagError, GapsError
 from .layout import *  # noqa: F403
 from .reader import *  # noqa: F403
 from .writer import *  # noqa: F403
 
-__all__ = ["BagError", "mcap", *layout.__all__, *reader.__all__, *writer.__all__]
+__all__ = ["BagError", "GapsError", "mcap", *layout.__all__, *reader.__all__, *writer.__all__]

@@ -53,7 +53,7 @@ from std_msgs.msg import Float64MultiArray, String, UInt32
 from ..protocol import MessageError, labels, names, stamps, window
 from ..protocol.messages import command_label, unpack_feedforward
 from . import mcap
-from .errors import BagError
+from .errors import BagError, GapsError
 from .layout import (
     KEY_CLOSED_BY,
     KEY_DRIVE,
@@ -646,7 +646,7 @@ def _assemble(
             load_q = _repair(load.values, load.seen, policy, names.LOAD_ENCODER, repairs)
             torque = _repair(applied, applied_known, policy, "applied torque", repairs)
         except GapError as exc:
-            raise BagError(f"{path}: truncated bag: {exc}") from None
+            raise GapsError(f"{path}: truncated bag: {exc}") from None
         true = truth.values
         if has_truth:
             with contextlib.suppress(GapError):  # else left NaN: nothing learns from it

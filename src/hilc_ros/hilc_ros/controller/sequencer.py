@@ -86,6 +86,7 @@ class Counts:
     torque_limited: int = 0
     refused_requests: int = 0
     trial_samples_missed: int = 0
+    homing_interrupted: int = 0
 
 
 @dataclass
@@ -136,6 +137,7 @@ class DriveSequencer:
         self._settle: SettleWindow | None = None
         self._deadline = math.inf
         self._stop = False
+        self._rehome = False
         self.trial_id: int | None = None
         #: The trial sample the last command answered (None outside a trial).
         self.sample: int | None = None
@@ -164,10 +166,22 @@ class DriveSequencer:
             self.counts.refused_requests += 1
             return "refused: no drive sample has arrived yet"
         h = self.params.homing
-        reference = np.ascontiguousarray(ff.motor_reference.T)
-        target = reference[0]
+        self._reference = np.ascontiguousarray(ff.motor_reference.T)
+        self._feedforward = np.ascontiguousarray(ff.torque.T)
+        self.trial_id = ff.trial_id
+        self._deadline = now + h.timeout
+        self.times = TrialTimes(requested=now)
+        self._stop = False
+        self._rehome = False
+        self._plan_homing(self.hold_ref, self._last_n + 1)
+        return None
+
+    def _plan_homing(self, start: FloatArray, n_first: int) -> None:
+        """The homing move from ``start`` to the trial's start, its first sample ``n_first``."""
+        h = self.params.homing
+        target = self._reference[0]
         self._home = np.ascontiguousarray(
-            homing_reference(self.hold_ref, target, self.gear, h.limits(), self.dt).T
+            homing_reference(start, target, self.gear, h.limits(), self.dt).T
         )
         self._settle = SettleWindow(
             target,
@@ -176,15 +190,8 @@ class DriveSequencer:
             h.load_tolerance,
             round(h.hold_time / self.dt),
         )
-        self._reference = reference
-        self._feedforward = np.ascontiguousarray(ff.torque.T)
-        self.trial_id = ff.trial_id
-        self._n_home = self._last_n + 1
-        self._deadline = now + h.timeout
-        self.times = TrialTimes(requested=now)
-        self._stop = False
+        self._n_home = n_first
         self.phase = Phase.HOMING
-        return None
 
     def stop(self) -> None:
         """End a running trial at once and hold (the next :meth:`step`); stops homing too."""
@@ -225,6 +232,10 @@ class DriveSequencer:
             return self._feedback(self.hold_ref, qm)
         if phase is Phase.TRIAL:
             return self._trial(n, stamp_ns, qm, ql)
+        if self._rehome and phase in (Phase.HOMING, Phase.SETTLING):
+            self._rehome = False
+            self._plan_homing(qm, n)
+            phase = self.phase
         if phase is Phase.HOMING:
             i = n - self._n_home
             last = self._home.shape[0] - 1
@@ -378,8 +389,9 @@ class DriveSequencer:
 
     # ------------------------------------------------------------------ the watchdog
     def silent(self, stamp_ns: int) -> None:
-        """The drive has been silent for the watchdog's time: a trial running is aborted
-        (the node has commanded the watchdog torque); homing fails."""
+        """The drive has been silent for the watchdog's time (the node has commanded the
+        watchdog torque): a trial running is aborted; homing goes on when the drive comes
+        back, planned again from where the joint is then."""
         self.counts.watchdog_trips += 1
         if self.phase is Phase.TRIAL:
             n = self._last_n
@@ -402,7 +414,10 @@ class DriveSequencer:
                 )
             )
         elif self.phase in (Phase.HOMING, Phase.SETTLING):
-            self._fail("watchdog", "the drive went silent during homing", self._zero)
+            # A drive that comes back goes on homing: planned again from where the joint
+            # is then (the watchdog's torque may have let it move), within the timeout.
+            self._rehome = True
+            self.counts.homing_interrupted += 1
 
     @property
     def engaged(self) -> bool:

@@ -28,7 +28,7 @@ from hilc_core.metrics import TrialMetrics, aborted_metrics, trial_metrics
 from hilc_core.params import CommonParams
 from hilc_core.types import FloatArray
 
-from ..bag import RecordedTrial, TrialAbortedError, read_trial
+from ..bag import GapsError, RecordedTrial, TrialAbortedError, read_trial
 from .config import LearnerParams
 from .state import (
     DEFAULT_METRICS_FILE,
@@ -268,7 +268,14 @@ class LearnerSession:
         except TrialAbortedError as aborted:
             if aborted.trial_id != self.state.next_trial_id:
                 raise
-            return self._skip(key, aborted)
+            return self._skip(key, aborted.reason, aborted.sample, aborted.text)
+        except GapsError as gaps:
+            if self.common.interface != "drive":
+                raise
+            # A robot's trial whose drive or host lost more samples than the gap policy
+            # repairs (a stall): nothing learned from it, the same arrays again; the run
+            # goes on as after a lost drive.
+            return self._skip(key, "gaps", None, str(gaps).split(": truncated bag: ")[-1])
         if recorded.quality.summary():
             self.log(f"trial {recorded.trial_id} ({key}): {recorded.quality.summary()}")
         limit = np.asarray(self.common.feedback.torque_limit, dtype=float)
@@ -285,21 +292,23 @@ class LearnerSession:
             )
         return step
 
-    def _skip(self, key: str, aborted: TrialAbortedError) -> LearnStep:
-        """An aborted trial's bag: nothing learned; the next trial runs with good arrays.
+    def _skip(self, key: str, reason: str, sample: int | None, text: str) -> LearnStep:
+        """An aborted trial's bag (or, on a drive, one with too many samples lost): nothing
+        learned; the next trial runs with good arrays.
 
         An error bound that was left makes the trial's arrays suspect: the next trial runs
-        with the best completed trial's (:func:`hilc_core.ilc.skip_trial`); after a stop
-        or a lost drive it repeats the same arrays.
+        with the best completed trial's (:func:`hilc_core.ilc.skip_trial`); after a stop,
+        a lost drive or lost samples it repeats the same arrays.
         """
-        revert = aborted.reason in ("motor_error", "load_error")
-        cause = f"{aborted.reason or 'aborted'} at sample {aborted.sample}"
-        if aborted.text:
-            cause += f": {aborted.text}"
+        revert = reason in ("motor_error", "load_error")
+        cause = reason or "aborted"
+        if sample is not None:
+            cause += f" at sample {sample}"
+        if text:
+            cause += f": {text}"
+        trial_id = self.state.next_trial_id
         ff, state, event = skip_trial(self.learner, self.state, cause, revert)
-        metrics = aborted_metrics(
-            aborted.trial_id, self.common.n_joints, cause, event.action, source=key
-        )
+        metrics = aborted_metrics(trial_id, self.common.n_joints, cause, event.action, source=key)
         step = LearnStep(ff, state, None, metrics)
         self._commit(key, step)
         self.log(event.line())

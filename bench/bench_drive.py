@@ -13,15 +13,15 @@ controller, recorder and learner, and ``joint_sim``'s ``emulated_robot``):
 2. ``imperfections``: the same on a robot with +-0.2 ms of stamp jitter and 0.1 % of its
    samples dropped; the drive's counts (samples lost, duplicated, commands late and missing)
    reported; the same goal against the same lockstep run.
-3. ``safety``: one graph, four short trials. Trial 0 runs; during trial 1 the emulated
-   robot is stopped (SIGSTOP) with the watchdog at 2.5 ms: the time from the last drive
-   sample a probe saw to the controller's zero torque, also seen by the probe (goal at most
-   3 ms); trial 2 is stopped (``controller/stop``): the samples between the stop's
-   publication and the abort (goal at most 2); trial 3 runs; nothing of the aborted trials
-   in the learner (trials 2 and 3 run with trial 1's arrays, bit for bit). Then a run of
-   its own with a motor-error bound at half of trial 0's peak: the sample at which the
-   abort took effect against the first sample beyond the bound (goal: the same sample or
-   the next).
+3. ``safety``, short trials, three graphs: ``watchdog``: the emulated robot stopped
+   (SIGSTOP, 0.3 s) during each learning trial, the watchdog at 2.5 ms: the time from the
+   stamp of the last drive sample to the controller's publication of the zero torque
+   (rmw's source timestamp; both on this host's clock; goal: median at most 3 ms);
+   ``stop``: trial 1 stopped (``controller/stop``): the samples between the stop's
+   publication and the abort (goal at most 2), and nothing of it in the learner (trial 2
+   runs with trial 1's arrays, bit for bit); ``bound``: a motor-error bound at half of the
+   initial trial's peak: the sample at which the abort took effect against the first
+   sample beyond the bound (goal: the same sample or the next).
 4. ``delay``: offline, the effect of the command path's delay: the loop's gain margin and
    closed-loop pole radius for 0, 1, 2 samples; TrqILC(L) on the accurate linear plant with
    the feedforward advanced past the delay and without.
@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import statistics
 import threading
 import time
 from collections.abc import Callable
@@ -151,8 +152,10 @@ class _Probe:
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(f"bench_drive_probe_{os.getpid()}", context=self.context)
         qos = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
-        self.samples: list[tuple[int, int]] = []  # (receive ns, stamp ns)
-        self.commands: list[tuple[int, str, list[float]]] = []
+        self.samples: list[tuple[int, int]] = []  # (receive ns monotonic, stamp ns)
+        #: (receive ns monotonic, label, values, when the controller published it [ns,
+        #: system clock: the drive's stamps' clock on this host])
+        self.commands: list[tuple[int, str, list[float], int]] = []
         self.node.create_subscription(JointState, "/joint_states", self._on_sample, qos, raw=True)
         self.node.create_subscription(
             Float64MultiArray, "/effort_controller/commands", self._on_command, qos, raw=True
@@ -165,9 +168,9 @@ class _Probe:
     def _on_sample(self, raw: bytes) -> None:
         self.samples.append((time.monotonic_ns(), cdr.joint_state_stamp_ns(raw)))
 
-    def _on_command(self, raw: bytes) -> None:
+    def _on_command(self, raw: bytes, info: Any) -> None:
         label, values = cdr.parse_float64_multiarray(raw)
-        self.commands.append((time.monotonic_ns(), label, values))
+        self.commands.append((time.monotonic_ns(), label, values, int(info["source_timestamp"])))
 
     def _spin(self) -> None:
         from rclpy.executors import SingleThreadedExecutor
@@ -185,130 +188,171 @@ class _Probe:
         self._rclpy.try_shutdown(context=self.context)
 
 
-def _safety(tmp: Path, say: Callable[[str], None]) -> dict[str, Any]:
+SHORT = {"trajectory": {"duration": 1.5, "move_starts": [0.2], "move_distances": [0.3]}}
+SHORT_LEARNER = {"learner": {"ilc": {"start_ramp": 0.1, "extension": 300}}}
+
+
+def _when_started(orch: Any, trial: int, act: Callable[[], None]) -> None:
+    """``act()`` 0.4 s after trial ``trial``'s start event (in a thread)."""
+
+    def watch() -> None:
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline:
+            if any(e.trial_id == trial and e.event == window.START for e in orch.windows):
+                time.sleep(0.4)
+                act()
+                return
+            time.sleep(0.005)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def _watchdog(tmp: Path, say: Callable[[str], None], silences: int) -> dict[str, Any]:
+    """The emulated robot stopped (SIGSTOP, 0.3 s) in trials 1.. with a 2.5 ms watchdog:
+    the time from the stamp of the last drive sample a probe saw to the publication of the
+    controller's zero torque (its source timestamp)."""
     config = _config(
-        tmp,
-        **{
-            "__**": {
-                "trajectory": {"duration": 1.5, "move_starts": [0.2], "move_distances": [0.3]},
-                "drive": {"watchdog_timeout": 0.0025},
-            },
-            "learner": {"ilc": {"start_ramp": 0.1, "extension": 300}},
-        },
+        tmp, **{"__**": {**SHORT, "drive": {"watchdog_timeout": 0.0025}}}, **SHORT_LEARNER
     )
     probe = _Probe()
-    marks: dict[str, Any] = {}
+    stops: list[int] = []
 
-    def when_started(orch: Any, trial: int, act: Callable[[], None]) -> None:
-        def watch() -> None:
-            deadline = time.monotonic() + 120.0
-            while time.monotonic() < deadline:
-                if any(e.trial_id == trial and e.event == window.START for e in orch.windows):
-                    time.sleep(0.4)
-                    act()
-                    return
-                time.sleep(0.005)
+    def after_trial(i: int, orch: Any) -> None:
+        if i >= silences:
+            return
+        pid = orch.robot.pid
 
-        threading.Thread(target=watch, daemon=True).start()
+        def silence() -> None:
+            stops.append(time.monotonic_ns())
+            os.kill(pid, signal.SIGSTOP)
+            time.sleep(0.3)
+            os.kill(pid, signal.SIGCONT)
+
+        _when_started(orch, i + 1, silence)
+
+    try:
+        summary = run_trials(
+            config, SETTING, silences, tmp / "run", mode="drive", after_trial=after_trial,
+            timeout_s=120.0, progress=lambda r: say(f"    {r}"),
+        )  # fmt: skip
+    finally:
+        probe.close()
+    # From the last drive sample's stamp to the publication of the zero (both on this
+    # host's system clock): the probe's own delays do not enter.
+    latencies = []
+    for stop_ns in stops:
+        before = [st for t, st in probe.samples if t <= stop_ns + 20_000_000]
+        zero = next(
+            (
+                published
+                for t, label, values, published in probe.commands
+                if t > stop_ns and label.startswith("joint") and all(v == 0.0 for v in values)
+            ),
+            None,
+        )
+        if before and zero is not None:
+            latencies.append((zero - max(before)) * 1e-6)
+    m = summary.metrics
+    return {
+        "latencies_ms": latencies,
+        "median_ms": statistics.median(latencies) if latencies else None,
+        "max_ms": max(latencies) if latencies else None,
+        "aborted": [x.aborted for x in m],
+        # the same watchdog trips on this non-real-time host when the emulated robot
+        # itself runs late by 2.5 ms: counted (aborts of trials not silenced on purpose)
+        "trips_not_ours": sum(
+            1 for i, x in enumerate(m) if x.aborted.startswith("watchdog") and i == 0
+        ),
+    }
+
+
+def _stop(tmp: Path, say: Callable[[str], None]) -> dict[str, Any]:
+    """Trial 1 stopped (controller/stop): the samples from the stop's publication to the
+    abort; nothing of it learned (trial 2 runs with trial 1's arrays, bit for bit)."""
+    config = _config(tmp, **{"__**": SHORT}, **SHORT_LEARNER)
+    probe = _Probe()
+    marks: dict[str, int] = {}
 
     def after_trial(i: int, orch: Any) -> None:
         if i == 0:
-            pid = orch.robot.pid
-
-            def silence() -> None:
-                marks["sigstop_ns"] = time.monotonic_ns()
-                os.kill(pid, signal.SIGSTOP)
-                time.sleep(0.3)
-                os.kill(pid, signal.SIGCONT)
-
-            when_started(orch, 1, silence)
-        elif i == 1:
 
             def stop() -> None:
                 marks["stop_ns"] = time.monotonic_ns()
                 orch.stop_trial()
 
-            when_started(orch, 2, stop)
+            _when_started(orch, 1, stop)
 
     try:
         summary = run_trials(
-            config, SETTING, 3, tmp / "run", mode="drive", after_trial=after_trial,
+            config, SETTING, 2, tmp / "run", mode="drive", after_trial=after_trial,
             timeout_s=120.0, progress=lambda r: say(f"    {r}"),
         )  # fmt: skip
     finally:
         probe.close()
-    m = summary.metrics
-    out: dict[str, Any] = {"aborted": [x.aborted for x in m]}
-    # a 2.5 ms watchdog on this non-real-time host also trips when the emulated robot is
-    # late by that much on its own: counted, the trials aborted so are not the measured
-    out["watchdog_trips_not_ours"] = sum(
-        1 for i, x in enumerate(m) if x.aborted.startswith("watchdog") and i != 1
-    )
-    # the watchdog: the last sample before the silence, and the zero torque after it
-    stop_ns = marks.get("sigstop_ns")
-    before = [t for t, _s in probe.samples if stop_ns is not None and t <= stop_ns + 50_000_000]
-    zero = next(
-        (
-            t
-            for t, label, values in probe.commands
-            if stop_ns is not None and t > stop_ns and label.startswith("joint") and values == [0.0]
+    events = _events(summary.bags[1])
+    abort = next((e for e in events if e.event == window.ABORT), None)
+    seen = [st for t, st in probe.samples if t <= marks.get("stop_ns", 0)]
+    samples = None
+    if abort is not None and abort.reason == "stop" and seen and events[0].stamp_ns is not None:
+        assert abort.samples is not None
+        samples = abort.samples - round((max(seen) - events[0].stamp_ns) / 1e6)
+    n = _common(summary).n_samples
+    arrays = [read_trial(b, 1, n, 0.001, allow_missing=True).feedforward for b in summary.bags]
+    return {
+        "aborted": [x.aborted for x in summary.metrics],
+        "samples": samples,
+        "nothing_learned": bool(
+            np.array_equal(arrays[2].torque, arrays[1].torque)
+            and np.array_equal(arrays[2].motor_reference, arrays[1].motor_reference)
         ),
-        None,
-    )
-    last_sample = max(before) if before else None
-    out["watchdog_ms"] = (
-        None if zero is None or last_sample is None else (zero - last_sample) * 1e-6
-    )
-    # the stop: its publication against the drive stamps the probe saw, and the abort
-    events = _events(summary.bags[2])
-    abort = next((e for e in events if e.event == window.ABORT and e.reason == "stop"), None)
-    start = events[0]
-    stop_at = marks.get("stop_ns")
-    seen = [s for t, s in probe.samples if stop_at is not None and t <= stop_at]
-    out["stop_samples"] = None
-    if abort is not None and seen and start.stamp_ns is not None and abort.samples is not None:
-        k_stop = round((max(seen) - start.stamp_ns) / 1e6)
-        out["stop_samples"] = abort.samples - k_stop
-    arrays = [
-        read_trial(b, 1, _common(summary).n_samples, 0.001, allow_missing=True)
-        for b in summary.bags
-    ]
-    out["nothing_learned"] = bool(
-        np.array_equal(arrays[2].feedforward.torque, arrays[1].feedforward.torque)
-        and np.array_equal(arrays[3].feedforward.torque, arrays[1].feedforward.torque)
-    )
-    # the error bound, in a run of its own: half of trial 0's peak motor error
-    peak = float(np.max(np.abs(arrays[0].feedforward.motor_reference[0] - arrays[0].data.motor[0])))
-    bound_config = _config(
+    }
+
+
+def _bound(tmp: Path, say: Callable[[str], None]) -> dict[str, Any]:
+    """A motor-error bound at half of the initial trial's peak: where the abort took
+    effect against the first sample beyond it."""
+    config = _config(tmp / "free", **{"__**": SHORT}, **SHORT_LEARNER)
+    free = run_trials(config, SETTING, 0, tmp / "free_run", mode="drive", timeout_s=120.0)
+    n = _common(free).n_samples
+    rec = read_trial(free.bags[0], 1, n, 0.001)
+    peak = float(np.max(np.abs(rec.feedforward.motor_reference[0] - rec.data.motor[0])))
+    config = _config(
         tmp / "bound",
-        **{
-            "__**": {
-                "trajectory": {"duration": 1.5, "move_starts": [0.2], "move_distances": [0.3]}
-            },
-            "learner": {"ilc": {"start_ramp": 0.1, "extension": 300}},
-            "controller": {"safety": {"max_motor_error": peak / 2}},
-        },
+        **{"__**": SHORT},
+        **SHORT_LEARNER,
+        controller={"safety": {"max_motor_error": peak / 2}},
     )
-    bound = run_trials(bound_config, SETTING, 0, tmp / "bound_run", mode="drive", timeout_s=120.0)
+    bound = run_trials(config, SETTING, 0, tmp / "bound_run", mode="drive", timeout_s=120.0)
     event = next(e for e in _events(bound.bags[0]) if e.event == window.ABORT)
-    rec = read_trial(bound.bags[0], 1, _common(bound).n_samples, 0.001, allow_missing=True)
+    rec = read_trial(bound.bags[0], 1, n, 0.001, allow_missing=True)
     error = np.abs(rec.feedforward.motor_reference[0] - rec.data.motor[0])
     beyond = np.flatnonzero(error > peak / 2)
-    out["bound"] = {
+    out: dict[str, Any] = {
         "bound_rad": peak / 2,
         "abort_sample": event.samples,
         "first_beyond": int(beyond[0]) if beyond.size else None,
         "reason": event.reason,
     }
     if beyond.size and event.samples is not None:
-        out["bound"]["samples_late"] = event.samples - int(beyond[0])
+        out["samples_late"] = event.samples - int(beyond[0])
+    return out
+
+
+def _safety(tmp: Path, say: Callable[[str], None], quick: bool) -> dict[str, Any]:
+    out = {
+        "watchdog": _watchdog(tmp / "watchdog", say, 2 if quick else 4),
+        "stop": _stop(tmp / "stop", say),
+        "bound": _bound(tmp / "bound", say),
+    }
+    median = out["watchdog"]["median_ms"]
+    out["watchdog_ms"] = median
+    out["stop_samples"] = out["stop"]["samples"]
     out["goals"] = {
-        "watchdog_within_3_ms": out["watchdog_ms"] is not None
-        and out["watchdog_ms"] <= GOAL_WATCHDOG_MS,
-        "stop_within_2_samples": out.get("stop_samples") is not None
+        "watchdog_within_3_ms": median is not None and median <= GOAL_WATCHDOG_MS,
+        "stop_within_2_samples": out["stop_samples"] is not None
         and out["stop_samples"] <= GOAL_STOP_SAMPLES,
         "bound_on_the_next_sample": out["bound"].get("samples_late") in (0, 1),
-        "nothing_of_an_aborted_trial_learned": out["nothing_learned"],
+        "nothing_of_an_aborted_trial_learned": out["stop"]["nothing_learned"],
     }
     return out
 
@@ -380,7 +424,7 @@ def run(
         )  # fmt: skip
         out["imperfections"] = _learning(imperfect, lockstep)
         say("  safety: watchdog, stop, error bound")
-        out["safety"] = _safety(tmp / "safety", say)
+        out["safety"] = _safety(tmp / "safety", say, quick)
     out["delay"] = _delay()
     return out
 

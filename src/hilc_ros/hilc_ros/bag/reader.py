@@ -458,8 +458,8 @@ def read_trial(
         :data:`hilc_core.gaps.STRICT` refuses every hole).
     allow_missing
         Repair nothing and refuse nothing for holes: missing samples are left NaN (and
-        listed in the alignment report), a trial cut short is read as it is (for
-        diagnosis; nothing should learn from it).
+        listed in the alignment report), a trial cut short or aborted is read as it is
+        (for diagnosis; nothing should learn from it).
 
     Returns
     -------
@@ -481,7 +481,7 @@ def read_trial(
     info = read_metadata(path)
     custom = _custom_data(path, info)
     _check_custom(path, custom, n_samples, dt)
-    if custom.get(KEY_CLOSED_BY) == ABORTED:
+    if custom.get(KEY_CLOSED_BY) == ABORTED and not allow_missing:
         raise TrialAbortedError(path, *_abort_of(path, info, custom))
     if custom.get(KEY_INTERFACE) == "drive":
         return _read_drive_trial(

@@ -298,6 +298,7 @@ class DriveLink:
         self.log.info(f"real-time hardening: {loop.harden(self.log.warning)}")
         last_ns = start
         served = 0
+        wall_offset = time.time_ns() - time.monotonic_ns()
         self.log.info(
             f"drive loop: stepping on {self.drive.state_topic}, watchdog {timeout_s:g} s "
             f"({node.params.watchdog_torque} torque)"
@@ -316,7 +317,10 @@ class DriveLink:
                 if not waiter.take_into(pending, CATCH_UP):
                     continue
                 now = time.monotonic_ns()
-                last_ns = now
+                # the watchdog counts from when the newest sample arrived, not from when
+                # this loop got to it (rmw's reception time, on the monotonic clock)
+                received = waiter.received_ns
+                last_ns = min(now, received - wall_offset) if received else now
                 self.last_sample = now * 1e-9
                 last = len(pending) - 1
                 answered = False

@@ -84,6 +84,8 @@ class SampleWaiter:
         self._closed = False
         self.taken = 0
         self.dropped = 0
+        #: When rmw received the newest message taken [ns, system clock] (0: unknown).
+        self.received_ns = 0
 
     def wait(self, timeout_ns: int) -> bool:
         """Block until a message is ready, :meth:`wake` is called, or ``timeout_ns`` passed.
@@ -147,6 +149,7 @@ class SampleWaiter:
                 pending.pop(0)
                 self.dropped += 1
             pending.append(got[0])
+            self.received_ns = got[1].get("received_timestamp", 0)
         return len(pending)
 
     def wake(self) -> None:

@@ -65,7 +65,8 @@ def test_results_json_is_complete(experiment: tuple[Path, dict]) -> None:
         )
     fields = {
         "trial_id", "load_rms", "load_max", "true_load_rms", "true_load_max",
-        "ep_rms", "gamma_u", "gamma_r", "counts", "source", "monitor",
+        "ep_rms", "gamma_u", "gamma_r", "counts", "source", "monitor", "aborted",
+        "change_scale",
     }  # fmt: skip
     for case in on_disk["cases"].values():
         assert set(case["settings"]) == set(SETTINGS)
@@ -74,8 +75,13 @@ def test_results_json_is_complete(experiment: tuple[Path, dict]) -> None:
             assert [m["trial_id"] for m in run["iterations"]] == list(range(ITERATIONS + 1))
             for m in run["iterations"]:
                 assert set(m) == fields
+                assert m["aborted"] == ""
+                assert m["change_scale"] is None  # no change bound is configured
                 figures = [
-                    v for k, v in m.items() if k not in ("trial_id", "counts", "source", "monitor")
+                    v
+                    for k, v in m.items()
+                    if k
+                    not in ("trial_id", "counts", "source", "monitor", "aborted", "change_scale")
                 ]
                 assert all(math.isfinite(x) for v in figures for x in v)
     for key in ("config", "package_versions", "wall_time_s", "convergence", "quantization_floor"):

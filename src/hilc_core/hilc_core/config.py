@@ -459,6 +459,34 @@ def _merge(into: dict[str, Any], update: Mapping[str, Any]) -> None:
             into[key] = _plain(value)
 
 
+def check_ros_value(name: str, value: Any, where: str) -> None:
+    """Refuse a parameter value rcl or rclpy cannot take, naming it.
+
+    rcl gives a parameter one type: a list must hold one type of scalar (``[1, 2.5]`` is
+    refused: write ``[1.0, 2.5]``), and an empty list or mapping has none (rclpy refuses
+    to declare it). Nested lists are not parameters.
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter, what was expected and what was given.
+    """
+    if isinstance(value, Mapping):
+        raise ConfigError(f"{where}{name}: expected a value, got an empty mapping")
+    if isinstance(value, list):
+        if not value:
+            raise ConfigError(
+                f"{where}{name}: expected a non-empty list, got []: ROS cannot type an empty "
+                "list; leave the parameter out for its default"
+            )
+        kinds = {type(v) for v in value}
+        if len(kinds) > 1 or not kinds <= {bool, int, float, str}:
+            raise ConfigError(
+                f"{where}{name}: expected a list of one type (booleans, integers, numbers "
+                f"written with a decimal point, or strings), got {value!r}"
+            )
+
+
 def per_joint(values: tuple[float, ...], n_joints: int, name: str) -> tuple[float, ...]:
     """Check a per-joint array has one entry per joint (a single entry is broadcast)."""
     if len(values) == 1 and n_joints > 1:
@@ -472,6 +500,7 @@ __all__ = [
     "ConfigError",
     "ParamSpec",
     "ParameterFile",
+    "check_ros_value",
     "check_value",
     "flatten",
     "from_params",

@@ -468,10 +468,15 @@ def test_realtime_run_reports_tick_statistics(tmp_path: Path, priority: int, sup
     try:
         r = Rig(h, common, node_name="/rt/controller")
         assert r.wait_ready(), f"controller did not come up:\n{proc.log()}"
-        policies = {os.sched_getscheduler(int(t)) for t in os.listdir(f"/proc/{proc.pid}/task")}
         fifo = bool(priority) and support.ros.may_use_fifo(priority)
-        # every thread, DDS's included
-        assert policies == {os.SCHED_FIFO if fifo else os.SCHED_OTHER}
+        wanted = {os.SCHED_FIFO if fifo else os.SCHED_OTHER}
+
+        def policies() -> set[int]:
+            tasks = os.listdir(f"/proc/{proc.pid}/task")
+            return {os.sched_getscheduler(int(t)) for t in tasks}
+
+        # every thread, DDS's included, once the loop runs (hardened after the start-up)
+        assert h.spin_until(lambda: policies() == wanted, 10.0), policies()
         n = common.n_samples
         r.next_pub.publish(pack_feedforward(arrays(41, n, seed=11, spikes=False)))
 

@@ -80,12 +80,19 @@ import textwrap
 import threading
 import time
 from array import array
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any, NoReturn
 
 import rclpy
 import yaml
-from hilc_core.config import ConfigError, ParameterFile, flatten, parameter_specs, yaml_problem
+from hilc_core.config import (
+    ConfigError,
+    ParameterFile,
+    check_ros_value,
+    flatten,
+    parameter_specs,
+    yaml_problem,
+)
 from hilc_core.params import CommonParams
 from hilc_core.realtime import (
     AbsoluteSleeper,
@@ -512,34 +519,6 @@ def split_ros_arguments(argv: Sequence[str]) -> tuple[list[str], list[str]]:
     return own, ros
 
 
-def check_rcl_value(name: str, value: Any, where: str) -> None:
-    """Refuse a value rcl could not type, as hilc's nodes do.
-
-    This process reads its parameter files itself, but the same file starts hilc's nodes,
-    whose rcl refuses a list of mixed types, an empty list and an empty mapping: the
-    emulated robot refuses them too, with the same words, so that one file serves both.
-
-    Raises
-    ------
-    ConfigError
-        Naming the parameter, what was expected and what was given.
-    """
-    if isinstance(value, Mapping):
-        raise ConfigError(f"{where}{name}: expected a value, got an empty mapping")
-    if isinstance(value, list):
-        if not value:
-            raise ConfigError(
-                f"{where}{name}: expected a non-empty list, got []: ROS cannot type an empty "
-                "list; leave the parameter out for its default"
-            )
-        kinds = {type(v) for v in value}
-        if len(kinds) > 1 or not kinds <= {bool, int, float, str}:
-            raise ConfigError(
-                f"{where}{name}: expected a list of one type (booleans, integers, numbers "
-                f"written with a decimal point, or strings), got {value!r}"
-            )
-
-
 def _param_rule(rule: str) -> tuple[str, str, Any]:
     """``[node:]name:=value`` -> (section, dotted name, value)."""
     name, sep, text = rule.partition(":=")
@@ -556,7 +535,7 @@ def _param_rule(rule: str) -> tuple[str, str, Any]:
         raise ConfigError(
             f"-p {rule!r}: the value is not valid YAML: {yaml_problem(exc)}"
         ) from None
-    check_rcl_value(name, value, "-p ")
+    check_ros_value(name, value, "-p ")
     if node in ("", SECTION):
         section = "/**" if not node and bare.split(".", 1)[0] in _COMMON_KEYS else SECTION
     elif node == SIM_SECTION:
@@ -597,7 +576,7 @@ def drive_configuration(ros: Sequence[str]) -> DriveConfig:
                 file = ParameterFile.read(rule)
                 for key in file.sections:
                     for name, value in flatten(file.section(key)).items():
-                        check_rcl_value(name, value, f"{file.source}: {key}.")
+                        check_ros_value(name, value, f"{file.source}: {key}.")
                 merged = merged.updated({key: file.section(key) for key in file.sections})
             elif flag in ("-p", "--param"):
                 section, name, value = _param_rule(rule)
@@ -1076,7 +1055,6 @@ __all__ = [
     "DriveCounters",
     "DriveCycle",
     "EmulatedRobot",
-    "check_rcl_value",
     "drive_configuration",
     "help_text",
     "main",

@@ -568,10 +568,18 @@ class Orchestrator:
             recorded_or_failed, f"waiting for the bag of trial {trial_id}", log="recorder"
         )
         bag = self.recorded[-1]
+        self._await_update(trial_id, bag, await_next, offset)
+        return bag
+
+    def _await_update(self, trial_id: int, bag: str, await_next: bool, offset: int) -> None:
+        """Wait for the learner's arrays of the trial after ``trial_id`` (learned from
+        ``bag``; its log from byte ``offset`` on); without a learner process, only if
+        ``await_next``."""
+        learner = self.processes.get(names.LEARNER)
         if learner is None:
             if await_next:
                 self.wait_for_next_trial(trial_id + 1)
-            return bag
+            return
         # A bag the learner refuses never yields the next arrays: its log line (written by
         # hilc_ros.learner.node) ends the wait at once with the reason, not at the timeout.
         refused = f"cannot learn from {bag}"
@@ -587,7 +595,6 @@ class Orchestrator:
         self.spin_until(
             done, f"waiting for the learner's arrays of trial {trial_id + 1}", log="learner"
         )
-        return bag
 
     def wait_for_drive(self) -> str:
         """Wait for the controller's check of the drive; its line, or RunError with the
@@ -632,25 +639,7 @@ class Orchestrator:
 
         self.spin_until(recorded, f"waiting for the bag of trial {trial_id}", log="controller")
         bag = self.recorded[-1]
-        #: the last trial's window events (start, end or abort)
-        self.last_windows = [e for e in self.windows[seen:] if e.trial_id == trial_id]
-        if learner is None:
-            if await_next:
-                self.wait_for_next_trial(trial_id + 1)
-            return bag
-        refused = f"cannot learn from {bag}"
-
-        def done() -> bool:
-            if self.next_trial_id == trial_id + 1:
-                return True
-            line = learner.find_in_log(refused, offset)
-            if line is not None:
-                raise RunError(f"the learner refused the bag of trial {trial_id}: {line}")
-            return False
-
-        self.spin_until(
-            done, f"waiting for the learner's arrays of trial {trial_id + 1}", log="learner"
-        )
+        self._await_update(trial_id, bag, await_next, offset)
         return bag
 
     def homing_time(self, trial_id: int) -> float | None:

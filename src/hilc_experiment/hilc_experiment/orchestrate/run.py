@@ -265,7 +265,12 @@ def _summary_json(
         "resumed_at": list(resumed),
         "wall_time_s": wall_time_s,
         "trials": [
-            {**t.metrics.to_dict(), "elapsed_s": t.elapsed_s, "bag": t.bag, "homing_s": t.homing_s}
+            {
+                **t.metrics.to_dict(),
+                "elapsed_s": t.elapsed_s,
+                "bag": t.bag,
+                **({} if t.homing_s is None else {"homing_s": t.homing_s}),
+            }
             for t in trials
         ],
     }

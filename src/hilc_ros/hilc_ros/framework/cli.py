@@ -16,11 +16,11 @@ import itertools
 import re
 import sys
 import textwrap
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any, NoReturn
 
 import yaml
-from hilc_core.config import ConfigError, ParameterFile, flatten, yaml_problem
+from hilc_core.config import ConfigError, ParameterFile, check_ros_value, flatten, yaml_problem
 
 from ..protocol.names import node_topics
 from .parameters import all_specs
@@ -57,34 +57,6 @@ class OneLineParser(argparse.ArgumentParser):
 
 def _describe(value: Any) -> str:
     return f"{value!r} ({type(value).__name__})"
-
-
-def check_ros_value(name: str, value: Any, where: str) -> None:
-    """Refuse a parameter value rcl or rclpy cannot take, naming it.
-
-    rcl gives a parameter one type: a list must hold one type of scalar (``[1, 2.5]`` is
-    refused: write ``[1.0, 2.5]``), and an empty list or mapping has none (rclpy refuses
-    to declare it). Nested lists are not parameters.
-
-    Raises
-    ------
-    ConfigError
-        Naming the parameter, what was expected and what was given.
-    """
-    if isinstance(value, Mapping):
-        raise ConfigError(f"{where}{name}: expected a value, got an empty mapping")
-    if isinstance(value, list):
-        if not value:
-            raise ConfigError(
-                f"{where}{name}: expected a non-empty list, got []: ROS cannot type an empty "
-                "list; leave the parameter out for its default"
-            )
-        kinds = {type(v) for v in value}
-        if len(kinds) > 1 or not kinds <= {bool, int, float, str}:
-            raise ConfigError(
-                f"{where}{name}: expected a list of one type (booleans, integers, numbers "
-                f"written with a decimal point, or strings), got {value!r}"
-            )
 
 
 def check_ros_parameters(file: ParameterFile) -> None:

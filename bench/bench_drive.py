@@ -52,7 +52,7 @@ from hilc_core.params import CommonParams
 from hilc_core.runner import LinearPlant, run_trial
 from hilc_experiment.bench import bench_parser, run_alone
 from hilc_experiment.orchestrate import run_trials
-from hilc_ros.bag import read_trial
+from hilc_ros.bag import read_trial, window_events
 from hilc_ros.protocol import cdr, window
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -85,7 +85,7 @@ def _learning(run: Any, lockstep: Any) -> dict[str, Any]:
     m, lm = run.metrics, lockstep.metrics
     homing = []
     for bag, trial in zip(run.bags, run.trials, strict=True):
-        start = _events(bag)[0]
+        start = window_events(bag)[0]
         homing.append(
             {
                 "homing_s": trial.homing_s,
@@ -122,19 +122,6 @@ def _learning(run: Any, lockstep: Any) -> dict[str, Any]:
             ),
         },
     }
-
-
-def _events(bag: Path) -> list[window.WindowEvent]:
-    from rclpy.serialization import deserialize_message
-    from rosbags.rosbag2 import Reader
-    from std_msgs.msg import String
-
-    with Reader(bag) as reader:
-        return [
-            window.parse_window(str(deserialize_message(raw, String).data))
-            for c, _t, raw in reader.messages()
-            if c.topic == "/controller/trial_window"
-        ]
 
 
 class _Probe:
@@ -289,7 +276,7 @@ def _stop(tmp: Path, say: Callable[[str], None]) -> dict[str, Any]:
         )  # fmt: skip
     finally:
         probe.close()
-    events = _events(summary.bags[1])
+    events = window_events(summary.bags[1])
     abort = next((e for e in events if e.event == window.ABORT), None)
     seen = [st for t, st in probe.samples if t <= marks.get("stop_ns", 0)]
     samples = None
@@ -323,7 +310,7 @@ def _bound(tmp: Path, say: Callable[[str], None]) -> dict[str, Any]:
         controller={"safety": {"max_motor_error": peak / 2}},
     )
     bound = run_trials(config, SETTING, 0, tmp / "bound_run", mode="drive", timeout_s=120.0)
-    event = next(e for e in _events(bound.bags[0]) if e.event == window.ABORT)
+    event = next(e for e in window_events(bound.bags[0]) if e.event == window.ABORT)
     rec = read_trial(bound.bags[0], 1, n, 0.001, allow_missing=True)
     error = np.abs(rec.feedforward.motor_reference[0] - rec.data.motor[0])
     beyond = np.flatnonzero(error > peak / 2)

@@ -195,6 +195,9 @@ learner:
     state_dir: runs/latest/learner     # persisted state: a restarted learner continues from it
     metrics_file: ""                   # JSON lines per update ("" = <state_dir>/metrics.jsonl)
     bag_dir: runs/latest/bags          # learns only from bags under it (the recorder's output_dir)
+    gaps:                              # missing samples a bag may have and still be learned from
+      max_run: 3                       # longest run of consecutive missing samples repaired
+      max_fraction: 0.01               # largest share of a signal's samples repaired
     ilc:                               # the nominal model of F1, F2, L_r, L_u is the /** model
       setting: refilc_l+trqilc_l       # none, refilc_l|m, trqilc_l|m, refilc_l+trqilc_l|m
       q_cutoff_hz: 30.0                # Hz, Q_r = Q_u = Q1(z^-1) Q1(z) [P]

@@ -24,7 +24,7 @@ import pytest
 import yaml
 from hilc_core.params import CommonParams
 from hilc_experiment.orchestrate import RunError, run_trials
-from hilc_ros.bag import read_metadata, read_trial
+from hilc_ros.bag import read_metadata, read_trial, window_events
 from hilc_ros.learner.state import read_metrics
 from hilc_ros.protocol import cdr, window
 
@@ -33,6 +33,15 @@ pytestmark = pytest.mark.ros
 MOTOR_COUNT = 2 * np.pi / 20000
 LOAD_COUNT = 2 * np.pi / 144000
 SETTING = "refilc_l+trqilc_l"
+#: The learner's gap policy in these runs. The drive loses what its host makes it miss:
+#: on this suite's 2-core VM a SCHED_FIFO sleep loop alone wakes more than a period late
+#: on about 0.1 % of its 1 ms deadlines, and with the graph's five processes on the
+#: same cores up to 1.3 % of a 600-sample trial went missing, in runs of up to 3 (the
+#: default policy, 1 % and 3, then refuses the trial, rightly). These runs are about
+#: learning and safety on a drive, not about the host: 5 % and runs of 5 (h = 6
+#: intervals: at most 3.6e-3 rad of interpolation error at the motor's peak
+#: acceleration, docs/REALTIME.md#gaps, and Q filters a spike that short).
+HOST_GAPS = {"learner": {"gaps": {"max_run": 5, "max_fraction": 0.05}}}
 
 
 def _common(run_dir: Path) -> CommonParams:
@@ -56,6 +65,7 @@ def drive_run(tmp_path_factory: pytest.TempPathFactory, support: Any) -> Any:
                 "seed": 4,
             },
             "controller": {"homing": {"timeout": 30.0}},
+            **HOST_GAPS,
         },
     )
     started = time.time()
@@ -78,7 +88,7 @@ def test_homing_starts_each_trial_within_a_count_of_its_start(drive_run: Any) ->
     RMS over the hold, within one count of each encoder (the configured tolerances)."""
     summary, _ = drive_run
     for bag in summary.bags:
-        start = _events(bag)[0]
+        start = window_events(bag)[0]
         assert start.event == window.START
         assert start.value("motor_rms") <= MOTOR_COUNT
         assert start.value("load_rms") <= LOAD_COUNT
@@ -88,19 +98,6 @@ def test_homing_starts_each_trial_within_a_count_of_its_start(drive_run: Any) ->
 
     move = plan_move(0.02, HomingParams().limits(), 0.001)
     assert summary.trials[0].homing_s >= move.duration
-
-
-def _events(bag: Path) -> list[window.WindowEvent]:
-    from rclpy.serialization import deserialize_message
-    from rosbags.rosbag2 import Reader
-    from std_msgs.msg import String
-
-    with Reader(bag) as reader:
-        return [
-            window.parse_window(str(deserialize_message(raw, String).data))
-            for c, _t, raw in reader.messages()
-            if c.topic == "/controller/trial_window"
-        ]
 
 
 def test_a_drives_bag_holds_its_stamps_and_the_controllers_numbering(drive_run: Any) -> None:
@@ -158,6 +155,7 @@ def test_safety_on_the_drive_stop_and_watchdog_and_nothing_learned(
         {
             "controller": {"homing": {"timeout": 30.0}},
             "/**": {"drive": {"watchdog_timeout": 0.1}},
+            **HOST_GAPS,
         },
     )
     commands: list[tuple[str, list[float]]] = []
@@ -238,7 +236,7 @@ def test_safety_on_the_drive_stop_and_watchdog_and_nothing_learned(
     assert m[3].finite
     for bag, reason in ((summary.bags[1], "stop"), (summary.bags[2], "watchdog")):
         assert read_metadata(bag)["custom_data"]["hilc.closed_by"] == "abort"
-        assert _events(bag)[-1].reason == reason
+        assert window_events(bag)[-1].reason == reason
     # the watchdog's zero: a plain command right after trial 2's last answered sample
     last = max(
         i for i, (label, _) in enumerate(commands) if "trial=2" in label and "sample=" in label

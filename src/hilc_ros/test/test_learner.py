@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from hilc_core.config import ParameterFile
 from hilc_core.controller import FeedbackController
+from hilc_core.gaps import GapPolicy
 from hilc_core.ilc import (
     Feedforward,
     ILCParams,
@@ -36,7 +37,7 @@ from hilc_core.monitor import MonitorEvent
 from hilc_core.params import CommonParams, TrajectoryParams
 from hilc_core.runner import run_trial
 from hilc_experiment.orchestrate import find_executable
-from hilc_ros.bag import read_trial, write_trial
+from hilc_ros.bag import BagError, read_trial, write_trial
 from hilc_ros.learner import LearnerParams, LearnerSession
 from hilc_ros.learner.state import (
     STATE_FILE,
@@ -304,6 +305,35 @@ def test_session_equals_the_core_update_and_survives_a_restart(
     other = LearnerParams(state_dir=params.state_dir, ilc=ILCParams(setting="refilc_l"))
     with pytest.raises(StateError, match="another configuration"):
         LearnerSession(common, other)
+
+
+def test_the_learner_reads_each_bag_under_its_configured_gap_policy(tmp_path: Path) -> None:
+    """``learner.gaps`` is the policy the session reads with: 12 single load samples
+    missing of 600 (2 %) refuse the bag under the default (1 %), state untouched; a
+    learner configured for 5 % learns from the same bag and counts the 12."""
+    common, params = _session_config(tmp_path / "state")
+    plant = JointSimulator(common, SimParams())
+    holes = set(range(100, 580, 40))
+    assert len(holes) == 12
+    kept = [k for k in range(common.n_samples) if k not in holes]
+    session = LearnerSession(common, params, log=lambda _text: None)
+    try:
+        bag = _run_and_write(
+            session, plant, tmp_path / "trial_0", samples={names.LOAD_ENCODER: kept}
+        )
+        with pytest.raises(BagError, match=r"2\.00 % of the samples, at most 1 % are repaired"):
+            session.process(bag)
+        assert session.next_trial_id == 0
+    finally:
+        session.close()
+    looser = dataclasses.replace(params, gaps=GapPolicy(max_fraction=0.05))
+    session = LearnerSession(common, looser, log=lambda _text: None)
+    try:
+        step = session.process(bag)
+        assert step.metrics.counts["samples_lost"] == 12
+        assert session.next_trial_id == 1
+    finally:
+        session.close()
 
 
 # ---------------------------------------------------------------------------- fixtures

@@ -702,21 +702,42 @@ class TrialAbortedError(BagError):
         )
 
 
-def _abort_of(
+def window_events(path: str | Path) -> list[window.WindowEvent]:
+    """The trial window's events a bag recorded (``controller/trial_window``), in order:
+    a drive's start (homing time, the start state's RMS) and end, an abort in any mode.
+
+    Raises
+    ------
+    BagError
+        If the bag cannot be read.
+    """
+    path = Path(path)
+    info = read_metadata(path)
+    return _window_events(path, info, _custom_data(path, info))
+
+
+def _window_events(
     path: Path, info: Mapping[str, Any], custom: Mapping[str, str]
-) -> tuple[int, int | None, str, str]:
-    """(trial, sample, reason, text) of an aborted bag, from its recorded abort event."""
-    trial = int(custom.get(KEY_TRIAL_ID, "-1"))
+) -> list[window.WindowEvent]:
+    events = []
     for topic, _timestamp, raw in _messages(path, info, custom):
         if topic != names.TRIAL_WINDOW:
             continue
         try:
-            event = window.parse_window(str(deserialize_message(raw, String).data))
+            events.append(window.parse_window(str(deserialize_message(raw, String).data)))
         except (MessageError, RuntimeError, TypeError):
-            continue
+            continue  # a malformed event says nothing about the trial
+    return events
+
+
+def _abort_of(
+    path: Path, info: Mapping[str, Any], custom: Mapping[str, str]
+) -> tuple[int, int | None, str, str]:
+    """(trial, sample, reason, text) of an aborted bag, from its recorded abort event."""
+    for event in _window_events(path, info, custom):
         if event.event == window.ABORT:
             return event.trial_id, event.samples, event.reason, event.text
-    return trial, None, "", ""
+    return int(custom.get(KEY_TRIAL_ID, "-1")), None, "", ""
 
 
 def _read_drive_trial(
@@ -975,4 +996,5 @@ __all__ = [
     "read_trial",
     "storage_file",
     "verify_digest",
+    "window_events",
 ]

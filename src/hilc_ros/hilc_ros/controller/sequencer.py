@@ -344,7 +344,13 @@ class DriveSequencer:
         text: str,
         k: int | None = None,
     ) -> FloatArray:
-        """End the trial at once: hold the reference where it was, no feedforward."""
+        """End the trial at once and hold (see :meth:`_end_here`); the sample's command."""
+        self._end_here(n, stamp_ns, reason, text, k)
+        return self._feedback(self.hold_ref, qm)
+
+    def _end_here(self, n: int, stamp_ns: int, reason: str, text: str, k: int | None) -> None:
+        """The trial ends at sample ``k`` (default: stream index ``n``'s): the reference
+        held where it was, no feedforward, the abort event."""
         if k is None:
             k = min(max(n - self._n0, 0), self.n_samples - 1)
         if self._reference.shape[0]:
@@ -356,7 +362,6 @@ class DriveSequencer:
         self.events.append(
             window.WindowEvent(self.trial_id, window.ABORT, stamp_ns, k, reason, text)
         )
-        return self._feedback(self.hold_ref, qm)
 
     def _fail(self, reason: str, text: str, qm: FloatArray) -> None:
         self.phase = Phase.HOLD
@@ -394,25 +399,9 @@ class DriveSequencer:
         back, planned again from where the joint is then."""
         self.counts.watchdog_trips += 1
         if self.phase is Phase.TRIAL:
-            n = self._last_n
-            k = min(max(n - self._n0, 0), self.n_samples - 1)
-            if self._reference.shape[0]:
-                np.copyto(self.hold_ref, self._reference[k])
-            self._in_trial = False
-            self.phase = Phase.HOLD
-            self.counts.trials_aborted += 1
-            assert self.trial_id is not None
-            self.events.append(
-                window.WindowEvent(
-                    self.trial_id,
-                    window.ABORT,
-                    stamp_ns,
-                    k,
-                    "watchdog",
-                    f"no drive sample for drive.watchdog_timeout "
-                    f"{self.common.drive.watchdog_timeout:g} s",
-                )
-            )
+            timeout = self.common.drive.watchdog_timeout
+            text = f"no drive sample for drive.watchdog_timeout {timeout:g} s"
+            self._end_here(self._last_n, stamp_ns, "watchdog", text, None)
         elif self.phase in (Phase.HOMING, Phase.SETTLING):
             # A drive that comes back goes on homing: planned again from where the joint
             # is then (the watchdog's torque may have let it move), within the timeout.

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from hilc_core.config import param
+from hilc_core.gaps import GapPolicy
 from hilc_core.ilc import ILCParams
 
 
@@ -25,6 +26,10 @@ class LearnerParams:
         "a path elsewhere on recorder/trial_recorded is refused",
     )
     ilc: ILCParams = field(default_factory=ILCParams)
+    #: Which missing samples a bag may have and still be learned from. On a robot, a
+    #: host that misses its drive's cycles (a kernel without PREEMPT_RT, a busy VM) loses
+    #: samples the drive never sent; a trial beyond the policy is not learned from.
+    gaps: GapPolicy = field(default_factory=GapPolicy)
 
 
 __all__ = ["LearnerParams"]

@@ -247,6 +247,7 @@ class LearnerSession:
             c.n_samples,
             c.dt,
             expected_trial_id=self.state.next_trial_id,
+            gaps=self.params.gaps,
         )
 
     def process(self, bag: str | Path) -> LearnStep:

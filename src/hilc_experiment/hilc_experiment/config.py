@@ -20,7 +20,6 @@ from hilc_core.config import ConfigError, ParameterFile, from_params, param
 from hilc_core.identification import IdentificationParams
 from hilc_core.params import DYNAMIC_PARAMETERS, CommonParams
 from hilc_ros.controller import ControllerParams
-from hilc_ros.framework.cli import check_ros_parameters
 from hilc_ros.framework.parameters import offline_config
 from hilc_ros.learner import LearnerParams
 from hilc_ros.protocol import names
@@ -28,6 +27,8 @@ from hilc_ros.recorder import RecorderParams
 from joint_sim.params import SimParams
 from joint_sim.robot_params import SECTION as ROBOT
 from joint_sim.robot_params import RobotParams
+
+from hilc_core import rosargs
 
 #: The section of the parameter file that configures the main job.
 EXPERIMENT = "experiment"
@@ -185,7 +186,7 @@ class HilcConfig:
         # What the nodes will refuse is refused here, before any starts: what rcl cannot
         # read, and each node's section as the node validates it (framework parameters
         # included).
-        check_ros_parameters(file)
+        rosargs.check_params_file(file)
         for section in file.sections:
             if "run_token" in file.section(section):
                 # rcl lets a node's section of the file win over the orchestrator's -p: the

@@ -73,7 +73,6 @@ import faulthandler
 import math
 import os
 import random
-import re
 import signal
 import sys
 import textwrap
@@ -84,15 +83,7 @@ from collections.abc import Sequence
 from typing import Any, NoReturn
 
 import rclpy
-import yaml
-from hilc_core.config import (
-    ConfigError,
-    ParameterFile,
-    check_ros_value,
-    flatten,
-    parameter_specs,
-    yaml_problem,
-)
+from hilc_core.config import ConfigError, ParameterFile, parameter_specs
 from hilc_core.params import CommonParams
 from hilc_core.realtime import (
     AbsoluteSleeper,
@@ -115,6 +106,8 @@ from rclpy.utilities import try_shutdown
 from rclpy.validate_topic_name import validate_topic_name
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+
+from hilc_core import rosargs
 
 from .params import NODE_NAME as SIM_SECTION
 from .params import SimParams
@@ -146,9 +139,6 @@ TEARDOWN_DEADLINE_S = 6.0
 #: A command waiting out ``command_latency``: at most this many (a flood drops the oldest).
 MAX_PENDING_COMMANDS = 100000
 
-_NAMESPACE = re.compile(r"/|(/[A-Za-z_][A-Za-z0-9_]*)+")
-_NODE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-_PARAM_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
 _COMMON_KEYS = frozenset(f.name for f in dataclasses.fields(CommonParams))
 
 
@@ -500,42 +490,9 @@ class DriveConfig:
     disturbance_removed: bool
 
 
-def split_ros_arguments(argv: Sequence[str]) -> tuple[list[str], list[str]]:
-    """Split ``argv`` into the process's own options and the ``--ros-args ... [--]`` blocks."""
-    own: list[str] = []
-    ros: list[str] = []
-    inside = False
-    for arg in argv:
-        if arg == "--ros-args":
-            inside = True
-            ros.append(arg)
-        elif inside and arg == "--":
-            inside = False
-            ros.append(arg)
-        elif inside:
-            ros.append(arg)
-        else:
-            own.append(arg)
-    return own, ros
-
-
-def _param_rule(rule: str) -> tuple[str, str, Any]:
+def _param_section(rule: str) -> tuple[str, str, Any]:
     """``[node:]name:=value`` -> (section, dotted name, value)."""
-    name, sep, text = rule.partition(":=")
-    node, colon, bare = name.rpartition(":")
-    if not colon:
-        node, bare = "", name
-    if not sep or not _PARAM_NAME.fullmatch(bare):
-        raise ConfigError(f"-p {rule!r}: expected [node:]name:=value (e.g. -p drop_rate:=0.01)")
-    if not text:
-        raise ConfigError(f"-p {rule!r}: expected a value after ':='")
-    try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(
-            f"-p {rule!r}: the value is not valid YAML: {yaml_problem(exc)}"
-        ) from None
-    check_ros_value(name, value, "-p ")
+    node, bare, value = rosargs.param_rule(rule)
     if node in ("", SECTION):
         section = "/**" if not node and bare.split(".", 1)[0] in _COMMON_KEYS else SECTION
     elif node == SIM_SECTION:
@@ -561,49 +518,26 @@ def drive_configuration(ros: Sequence[str]) -> DriveConfig:
     ConfigError
         Naming the file or argument, the parameter, what was expected and what was given.
     """
-    args = [a for a in ros if a not in ("--ros-args", "--")]
     merged = ParameterFile({}, PROG)
     rcl: list[str] = ["--ros-args"]
-    i = 0
-    while i < len(args):
-        flag = args[i]
-        if flag in ("--params-file", "-p", "--param", "-r", "--remap"):
-            if i + 1 >= len(args) or args[i + 1].startswith("-"):
-                raise ConfigError(f"{flag}: expected a value after it, got none")
-            rule = args[i + 1]
-            i += 2
-            if flag == "--params-file":
-                file = ParameterFile.read(rule)
-                for key in file.sections:
-                    for name, value in flatten(file.section(key)).items():
-                        check_ros_value(name, value, f"{file.source}: {key}.")
-                merged = merged.updated({key: file.section(key) for key in file.sections})
-            elif flag in ("-p", "--param"):
-                section, name, value = _param_rule(rule)
-                merged = merged.updated({section: {name: value}})
-            else:
-                source, sep, target = rule.partition(":=")
-                if not sep or not source or not target:
-                    raise ConfigError(f"-r {rule!r}: expected from:=to (e.g. -r __ns:=/rig1)")
-                if source == "__ns" and not _NAMESPACE.fullmatch(target):
-                    raise ConfigError(
-                        f"-r {rule!r}: expected an absolute namespace of letters, digits and _ "
-                        f"(e.g. /rig1), got {target!r}"
-                    )
-                if source in ("__node", "__name"):
-                    if not _NODE_NAME.fullmatch(target):
-                        raise ConfigError(
-                            f"-r {rule!r}: expected a node name of letters, digits and _, "
-                            f"got {target!r}"
-                        )
-                    raise ConfigError(
-                        f"-r {rule!r}: the nodes keep ros2_control's names (rename the "
-                        f"controller with {SECTION}.command_controller)"
-                    )
-                rcl += [flag, rule]
-        else:
+    for flag, rule in rosargs.rules(ros):
+        if rule is None:
             rcl.append(flag)
-            i += 1
+        elif flag == "--params-file":
+            file = ParameterFile.read(rule)
+            rosargs.check_params_file(file)
+            merged = merged.updated({key: file.section(key) for key in file.sections})
+        elif flag in ("-p", "--param"):
+            section, name, value = _param_section(rule)
+            merged = merged.updated({section: {name: value}})
+        else:
+            source, _ = rosargs.remap_rule(rule)
+            if source in ("__node", "__name"):
+                raise ConfigError(
+                    f"-r {rule!r}: the nodes keep ros2_control's names (rename the "
+                    f"controller with {SECTION}.command_controller)"
+                )
+            rcl += [flag, rule]
     common, sim = merged.node_config(SIM_SECTION, SimParams)
     _, robot = merged.node_config(SECTION, RobotParams)
     try:  # rcl's rules, checked here so that a bad name fails before ROS starts
@@ -961,7 +895,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _life(argv: list[str], own_process: bool) -> int:
-    own, ros = split_ros_arguments(argv)
+    own, ros = rosargs.split(argv)
     parser = _Parser(
         prog=PROG,
         description=help_text(),
@@ -1058,5 +992,4 @@ __all__ = [
     "drive_configuration",
     "help_text",
     "main",
-    "split_ros_arguments",
 ]

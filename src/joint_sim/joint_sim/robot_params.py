@@ -17,17 +17,15 @@ No ROS import here: the configuration is checked before ROS starts.
 from __future__ import annotations
 
 import dataclasses
-import re
 from dataclasses import dataclass, field
 
 from hilc_core.config import ConfigError, param, per_joint
 from hilc_core.params import RealtimeParams
 
+from hilc_core import rosargs
+
 #: The name of the section in a parameter file.
 SECTION = "emulated_robot"
-
-#: ROS node and topic-token names: what rcl accepts for a node name.
-_NODE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
 @dataclass(frozen=True)
@@ -119,7 +117,7 @@ class RobotParams:
                 f"update_rate: expected a whole number of Hz (ros2_control's update_rate is "
                 f"an integer), got {self.update_rate!r}"
             )
-        if not _NODE_NAME.fullmatch(self.command_controller):
+        if not rosargs.NODE_NAME.fullmatch(self.command_controller):
             raise ConfigError(
                 "command_controller: expected a node name of letters, digits and _ "
                 f"(not starting with a digit), got {self.command_controller!r}"

@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import re
 import sys
 import textwrap
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
-import yaml
-from hilc_core.config import ConfigError, ParameterFile, check_ros_value, flatten, yaml_problem
+from hilc_core.config import ConfigError, ParameterFile, check_ros_value, flatten
+
+from hilc_core import rosargs
 
 from ..protocol.names import node_topics
 from .parameters import all_specs
@@ -30,10 +30,6 @@ from .spec import NodeSpec
 EXIT_OK = 0
 EXIT_FAILURE = 1
 EXIT_CONFIG = 2
-
-_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
-_NODE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-_NAMESPACE = re.compile(r"/|(/[A-Za-z_][A-Za-z0-9_]*)+")
 
 
 def one_line(text: object) -> str:
@@ -55,79 +51,29 @@ class OneLineParser(argparse.ArgumentParser):
         raise SystemExit(EXIT_CONFIG)
 
 
-def _describe(value: Any) -> str:
-    return f"{value!r} ({type(value).__name__})"
-
-
-def check_ros_parameters(file: ParameterFile) -> None:
-    """Check that rcl can read every parameter of ``file`` (:func:`check_ros_value`).
-
-    Raises
-    ------
-    ConfigError
-        Naming the file, the section and the parameter.
-    """
-    for section in file.sections:
-        for name, value in flatten(file.section(section)).items():
-            check_ros_value(name, value, f"{file.source}: {section}.")
-
-
-def _check_param_rule(rule: str) -> None:
-    name, sep, text = rule.partition(":=")
-    _node, colon, bare = name.rpartition(":")
-    if not sep or not _NAME.fullmatch(bare if colon else name):
-        raise ConfigError(f"-p {rule!r}: expected name:=value (e.g. -p dt:=0.001)")
-    if not text:
-        raise ConfigError(f"-p {rule!r}: expected a value after ':='")
-    try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(
-            f"-p {rule!r}: the value is not valid YAML: {yaml_problem(exc)}"
-        ) from None
-    check_ros_value(name, value, "-p ")
-
-
-def _check_remap_rule(rule: str) -> None:
-    source, sep, target = rule.partition(":=")
-    if not sep or not source or not target:
-        raise ConfigError(f"-r {rule!r}: expected from:=to (e.g. -r __ns:=/rig1)")
-    if source == "__ns" and not _NAMESPACE.fullmatch(target):
-        raise ConfigError(
-            f"-r {rule!r}: expected an absolute namespace of letters, digits and _ "
-            f"(e.g. /rig1), got {target!r}"
-        )
-    if source in ("__node", "__name") and not _NODE_NAME.fullmatch(target):
-        raise ConfigError(
-            f"-r {rule!r}: expected a node name of letters, digits and _, got {target!r}"
-        )
-
-
 def check_ros_arguments(ros: Sequence[str]) -> None:
     """Check the ``--ros-args`` blocks rcl would refuse with a traceback of its own.
 
     ``--params-file`` files are read and checked (:meth:`ParameterFile.read`,
-    :func:`check_ros_parameters`), ``-p``/``--param`` rules parsed as rcl parses them
-    (YAML), ``-r``/``--remap`` rules checked for their form and the namespace and node
-    name for their characters. What is left to rcl (log options, enclaves) is rare.
+    :func:`hilc_core.rosargs.check_params_file`), ``-p``/``--param`` rules parsed as rcl
+    parses them (YAML), ``-r``/``--remap`` rules checked for their form and the namespace
+    and node name for their characters. What is left to rcl (log options, enclaves) is
+    rare.
 
     Raises
     ------
     ConfigError
         Naming the argument, what was expected and what was given.
     """
-    args = [a for a in ros if a not in ("--ros-args", "--")]
-    for i, flag in enumerate(args):
-        if flag in ("--params-file", "-p", "--param", "-r", "--remap"):
-            if i + 1 >= len(args) or args[i + 1].startswith("-"):
-                raise ConfigError(f"{flag}: expected a value after it, got none")
-            rule = args[i + 1]
-            if flag == "--params-file":
-                check_ros_parameters(ParameterFile.read(rule))
-            elif flag in ("-p", "--param"):
-                _check_param_rule(rule)
-            else:
-                _check_remap_rule(rule)
+    for flag, rule in rosargs.rules(ros):
+        if rule is None:
+            continue
+        if flag == "--params-file":
+            rosargs.check_params_file(ParameterFile.read(rule))
+        elif flag in ("-p", "--param"):
+            rosargs.param_rule(rule)
+        else:
+            rosargs.remap_rule(rule)
 
 
 def help_text(spec: NodeSpec) -> str:
@@ -155,28 +101,6 @@ def help_text(spec: NodeSpec) -> str:
     return "\n".join(lines)
 
 
-def ros_arguments(argv: Sequence[str]) -> tuple[list[str], list[str]]:
-    """Split ``argv`` into the node's own options and the ``--ros-args ... [--]`` blocks.
-
-    What ``rclpy.utilities.remove_ros_args`` does, without importing rclpy first.
-    """
-    own: list[str] = []
-    ros: list[str] = []
-    inside = False
-    for arg in argv:
-        if arg == "--ros-args":
-            inside = True
-            ros.append(arg)
-        elif inside and arg == "--":
-            inside = False
-            ros.append(arg)
-        elif inside:
-            ros.append(arg)
-        else:
-            own.append(arg)
-    return own, ros
-
-
 def check_params_files(ros: Sequence[str]) -> None:
     """Read every ``--params-file`` given, so that a bad file is one clear line.
 
@@ -189,7 +113,7 @@ def check_params_files(ros: Sequence[str]) -> None:
     """
     for flag, path in itertools.pairwise(ros):
         if flag == "--params-file":
-            check_ros_parameters(ParameterFile.read(path))
+            rosargs.check_params_file(ParameterFile.read(path))
 
 
 def parse(spec: NodeSpec, argv: Sequence[str]) -> list[str]:
@@ -200,7 +124,7 @@ def parse(spec: NodeSpec, argv: Sequence[str]) -> list[str]:
     ConfigError
         If a ``--params-file`` cannot be read as a parameter file.
     """
-    own, ros = ros_arguments(argv)
+    own, ros = rosargs.split(argv)
     parser = OneLineParser(
         prog=spec.name,
         description=help_text(spec),
@@ -250,11 +174,9 @@ __all__ = [
     "check_node_section",
     "check_params_files",
     "check_ros_arguments",
-    "check_ros_parameters",
     "check_ros_value",
     "fail",
     "help_text",
     "one_line",
     "parse",
-    "ros_arguments",
 ]

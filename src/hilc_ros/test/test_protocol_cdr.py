@@ -99,8 +99,10 @@ def test_joint_state_parser_reads_what_rclpy_writes(
 def test_joint_state_parser_refuses_truncated_bytes() -> None:
     msg = JointState(name=["joint1"], position=[0.5])
     data = serialize_message(msg)
-    end = data.index(struct.pack("<d", 0.5)) + 8  # rclpy's buffer may run past the CDR end
-    for cut in (3, 11, 20, end - 20, end - 1):
+    # the CDR ends with the (empty) velocity and effort sequences' counts after the
+    # position; rclpy's buffer may run past that end
+    end = data.index(struct.pack("<d", 0.5)) + 8 + 4 + 4
+    for cut in (3, 11, 20, end - 28, end - 9, end - 1):
         with pytest.raises(ValueError, match=r"JointState|CDR"):
             cdr.parse_joint_state_named(data[:cut])
     assert cdr.parse_joint_state_named(data[:end]) == (0, ["joint1"], [0.5])

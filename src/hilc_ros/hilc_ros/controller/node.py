@@ -223,6 +223,16 @@ class ControllerNode(HilcNode):
     def configure(self) -> None:
         c = self.common
         self._command = torque_message(self.n_joints)
+        self.create_subscription(
+            Float64MultiArray,
+            names.NEXT_TRIAL,
+            self._on_next_trial,
+            reader_profile(names.NEXT_TRIAL),
+        )
+        self._armed_pub = self.create_publisher(
+            UInt32, names.ARMED_TRIAL, topic_profile(names.ARMED_TRIAL)
+        )
+        self.serialized = cdr.usable(self.log.warning)
         if c.interface == "drive":
             self._configure_drive()
             return
@@ -231,19 +241,9 @@ class ControllerNode(HilcNode):
             names.TORQUE_COMMAND,
             topic_profile(names.TORQUE_COMMAND, c.n_samples),
         )
-        self._armed_pub = self.create_publisher(
-            UInt32, names.ARMED_TRIAL, topic_profile(names.ARMED_TRIAL)
-        )
-        self.create_subscription(
-            Float64MultiArray,
-            names.NEXT_TRIAL,
-            self._on_next_trial,
-            reader_profile(names.NEXT_TRIAL),
-        )
         self._window_pub = self.create_publisher(
             String, names.TRIAL_WINDOW, topic_profile(names.TRIAL_WINDOW)
         )
-        self.serialized = cdr.usable(self.log.warning)
         decode = cdr.parse_joint_state_named if self.serialized else decode_joint_state
         on_encoder = self._encoder_callback(decode, self._answer)
         encoder_qos = topic_profile(names.MOTOR_ENCODER, c.n_samples)
@@ -303,16 +303,6 @@ class ControllerNode(HilcNode):
                 f"{names.CONTROLLER}.mode: expected realtime with interface drive (a drive "
                 "is real time by nature: the controller steps on its samples), got lockstep"
             )
-        self.create_subscription(
-            Float64MultiArray,
-            names.NEXT_TRIAL,
-            self._on_next_trial,
-            reader_profile(names.NEXT_TRIAL),
-        )
-        self._armed_pub = self.create_publisher(
-            UInt32, names.ARMED_TRIAL, topic_profile(names.ARMED_TRIAL)
-        )
-        self.serialized = cdr.usable(self.log.warning)
         if not self.serialized:
             raise ConfigError(
                 "interface drive: the serialized fast path disagrees with rclpy here, and "

@@ -203,8 +203,8 @@ def parse_joint_state(data: bytes) -> tuple[int, list[float]]:
     ValueError
         If the bytes are not a plain-CDR JointState.
     """
-    ns, _names, pos = _walk_joint_state(data, names=False)
-    return ns, pos
+    ns, _names, _at, arrays = _walk_joint_state(data, names=False)
+    return ns, arrays[0]
 
 
 def parse_joint_state_named(data: bytes) -> tuple[int, list[str], list[float]]:
@@ -215,16 +215,22 @@ def parse_joint_state_named(data: bytes) -> tuple[int, list[str], list[float]]:
     ValueError
         If the bytes are not a plain-CDR JointState.
     """
-    return _walk_joint_state(data, names=True)
+    ns, found, _at, arrays = _walk_joint_state(data, names=True)
+    return ns, found, arrays[0]
 
 
-def _walk_joint_state(data: bytes, names: bool) -> tuple[int, list[str], list[float]]:
+def _walk_joint_state(
+    data: bytes, names: bool
+) -> tuple[int, list[str], tuple[int, int], list[list[float]]]:
+    """(stamp [ns], names if ``names``, the name sequence's byte range, [position,
+    velocity, effort]) of a serialized JointState: its one reader."""
     try:
         e = _endian(data)
         sec, nsec = struct.unpack_from(e + "iI", data, 4)
         o = 12
         (length,) = struct.unpack_from(e + "I", data, o)  # header.frame_id
         o = _align(o + 4 + length, 4)
+        start = o
         (n_names,) = struct.unpack_from(e + "I", data, o)
         o += 4
         found: list[str] = []
@@ -235,14 +241,19 @@ def _walk_joint_state(data: bytes, names: bool) -> tuple[int, list[str], list[fl
             if names:
                 found.append(data[o : o + max(length - 1, 0)].decode())
             o += length
-        o = _align(o, 4)
-        (count,) = struct.unpack_from(e + "I", data, o)
-        o += 4
-        pos: list[float] = []
-        if count:
-            o = _align(o, 8)
-            pos = list(struct.unpack_from(f"{e}{count}d", data, o))
-        return sec * 1_000_000_000 + nsec, found, pos
+        at = (start, o)
+        arrays: list[list[float]] = []
+        for _ in range(3):
+            o = _align(o, 4)
+            (count,) = struct.unpack_from(e + "I", data, o)
+            o += 4
+            values: list[float] = []
+            if count:
+                o = _align(o, 8)
+                values = list(struct.unpack_from(f"{e}{count}d", data, o))
+                o += 8 * count
+            arrays.append(values)
+        return sec * 1_000_000_000 + nsec, found, at, arrays
     except (struct.error, IndexError, UnicodeDecodeError) as exc:
         raise ValueError(f"not a serialized JointState ({exc})") from None
 
@@ -262,39 +273,18 @@ class JointStateArrays:
         The CDR of the ``name`` sequence (count and strings).
     position, velocity, effort
         The arrays (empty where the message has none).
+
+    Raises
+    ------
+    ValueError
+        If the bytes are not a plain-CDR JointState.
     """
 
     __slots__ = ("effort", "names_bytes", "position", "stamp_ns", "velocity")
 
     def __init__(self, data: bytes) -> None:
-        try:
-            e = _endian(data)
-            sec, nsec = struct.unpack_from(e + "iI", data, 4)
-            o = 12
-            (length,) = struct.unpack_from(e + "I", data, o)  # header.frame_id
-            o = _align(o + 4 + length, 4)
-            start = o
-            (n_names,) = struct.unpack_from(e + "I", data, o)
-            o += 4
-            for _ in range(n_names):
-                o = _align(o, 4)
-                (length,) = struct.unpack_from(e + "I", data, o)
-                o += 4 + length
-            self.names_bytes = data[start:o]
-            arrays: list[list[float]] = []
-            for _ in range(3):
-                o = _align(o, 4)
-                (count,) = struct.unpack_from(e + "I", data, o)
-                o += 4
-                values: list[float] = []
-                if count:
-                    o = _align(o, 8)
-                    values = list(struct.unpack_from(f"{e}{count}d", data, o))
-                    o += 8 * count
-                arrays.append(values)
-        except (struct.error, IndexError) as exc:
-            raise ValueError(f"not a serialized JointState ({exc})") from None
-        self.stamp_ns = sec * 1_000_000_000 + nsec
+        self.stamp_ns, _names, (start, end), arrays = _walk_joint_state(data, names=False)
+        self.names_bytes = data[start:end]
         self.position, self.velocity, self.effort = arrays
 
     def field(self, name: str) -> list[float]:

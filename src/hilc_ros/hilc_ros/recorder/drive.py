@@ -149,32 +149,15 @@ class DriveRecorder:
         unmatched = [t for t, sub in self.subs.items() if sub.get_publisher_count() < 1]
         if unmatched:
             return False, f"refused: no publisher matched yet on {', '.join(unmatched)}"
-        path = bag.bag_path(node.output_dir, ff.trial_id)
-        if path.exists():
-            return False, f"refused: {path} exists already (a bag is never overwritten)"
         # Created now, not when the trial starts: creating a bag costs up to a second (the
         # message definitions), and a drive's broadcaster keeps 10 samples for a reader
         # that falls behind (ros2_control's SystemDefaultsQoS), so a recorder busy at the
         # start would lose the trial's first second.
-        custom = bag.trial_custom_data(
-            ff.trial_id, node.common.dt, self.n_samples, node.common.joint_names,
-            node.get_namespace(),
-        )  # fmt: skip
-        custom[bag.KEY_INTERFACE] = "drive"
-        custom[bag.KEY_DRIVE] = json.dumps(to_params(self.drive))
-        try:
-            writer = bag.TrialBagWriter(
-                path,
-                custom,
-                self.topics,
-                n_samples=self.n_samples,
-                namespace=node.get_namespace(),
-                qos={t: node._offered(t) for t in self.topics},
-                msgtypes=self.msgtypes,
-            )
-        except bag.BagError as exc:
-            node.log.error(f"{RECORD_FAILED} {ff.trial_id}: {exc}")
-            return False, f"refused: {exc}"
+        custom = {bag.KEY_INTERFACE: "drive", bag.KEY_DRIVE: json.dumps(to_params(self.drive))}
+        writer = node.create_bag(ff.trial_id, custom, self.msgtypes)
+        if isinstance(writer, str):
+            return False, writer
+        path = writer.path
         self.armed = (ff.trial_id, path, writer)
         return True, f"recording trial {ff.trial_id} to {path} (when it starts)"
 

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -290,32 +290,50 @@ class RecorderNode(HilcNode):
             # matched is lost to the bag. The caller retries.
             return False, f"refused: no publisher matched yet on {', '.join(unmatched)}"
         ff, raw = self._next
-        path = bag.bag_path(self.output_dir, ff.trial_id)
-        if path.exists():
-            return False, f"refused: {path} exists already (a bag is never overwritten)"
-        qos = {topic: self._offered(topic) for topic in self.topics}
-        custom = bag.trial_custom_data(
-            ff.trial_id, self.common.dt, self.n_samples, self.common.joint_names,
-            self.get_namespace(),
-        )  # fmt: skip
-        try:
-            writer = bag.TrialBagWriter(
-                path,
-                custom,
-                self.topics,
-                n_samples=self.n_samples,
-                namespace=self.get_namespace(),
-                qos=qos,
-            )
-        except bag.BagError as exc:
-            self.log.error(f"{RECORD_FAILED} {ff.trial_id}: {exc}")
-            return False, f"refused: {exc}"
+        writer = self.create_bag(ff.trial_id)
+        if isinstance(writer, str):
+            return False, writer
+        path = writer.path
         b = _OpenBag(writer, ff.trial_id, self.n_samples, self.sample_topics)
         self._bag = b
         if not self._write(b, names.NEXT_TRIAL, 0, raw):
             return False, f"refused: cannot write {path}"
         self.log.info(f"recording trial {ff.trial_id} to {path}")
         return True, f"recording trial {ff.trial_id} to {path}"
+
+    def create_bag(
+        self,
+        trial_id: int,
+        custom: Mapping[str, str] | None = None,
+        msgtypes: Mapping[str, str] | None = None,
+    ) -> bag.TrialBagWriter | str:
+        """A new bag for ``trial_id`` under ``output_dir``, or the refusal's text.
+
+        ``custom`` adds to the trial's metadata, ``msgtypes`` names the topics' types
+        where they are not the protocol's. A failure to create it is logged
+        (:data:`RECORD_FAILED`).
+        """
+        path = bag.bag_path(self.output_dir, trial_id)
+        if path.exists():
+            return f"refused: {path} exists already (a bag is never overwritten)"
+        data = bag.trial_custom_data(
+            trial_id, self.common.dt, self.n_samples, self.common.joint_names,
+            self.get_namespace(),
+        )  # fmt: skip
+        data.update(custom or {})
+        try:
+            return bag.TrialBagWriter(
+                path,
+                data,
+                self.topics,
+                n_samples=self.n_samples,
+                namespace=self.get_namespace(),
+                qos={topic: self._offered(topic) for topic in self.topics},
+                msgtypes=msgtypes,
+            )
+        except bag.BagError as exc:
+            self.log.error(f"{RECORD_FAILED} {trial_id}: {exc}")
+            return f"refused: {exc}"
 
     def _offered(self, topic: str) -> list[Qos]:
         """The QoS of the topic's current publishers (the protocol's if there is none)."""

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import statistics
 import threading
@@ -176,17 +177,19 @@ class _Probe:
 
 
 SHORT = {"trajectory": {"duration": 1.5, "move_starts": [0.2], "move_distances": [0.3]}}
+#: A fault (SIGSTOP, stop) comes this long after its trial's start event [s].
+SILENCE_AFTER_S = 0.4
 SHORT_LEARNER = {"learner": {"ilc": {"start_ramp": 0.1, "extension": 300}}}
 
 
 def _when_started(orch: Any, trial: int, act: Callable[[], None]) -> None:
-    """``act()`` 0.4 s after trial ``trial``'s start event (in a thread)."""
+    """``act()`` :data:`SILENCE_AFTER_S` after trial ``trial``'s start event (in a thread)."""
 
     def watch() -> None:
         deadline = time.monotonic() + 120.0
         while time.monotonic() < deadline:
             if any(e.trial_id == trial and e.event == window.START for e in orch.windows):
-                time.sleep(0.4)
+                time.sleep(SILENCE_AFTER_S)
                 act()
                 return
             time.sleep(0.005)
@@ -202,7 +205,7 @@ def _watchdog(tmp: Path, say: Callable[[str], None], silences: int) -> dict[str,
         tmp, **{"__**": {**SHORT, "drive": {"watchdog_timeout": 0.0025}}}, **SHORT_LEARNER
     )
     probe = _Probe()
-    stops: list[int] = []
+    stops: dict[int, int] = {}  # trial -> the SIGSTOP's time [ns, system clock]
 
     def after_trial(i: int, orch: Any) -> None:
         if i >= silences:
@@ -210,7 +213,7 @@ def _watchdog(tmp: Path, say: Callable[[str], None], silences: int) -> dict[str,
         pid = orch.robot.pid
 
         def silence() -> None:
-            stops.append(time.monotonic_ns())
+            stops[i + 1] = time.time_ns()
             os.kill(pid, signal.SIGSTOP)
             time.sleep(0.3)
             os.kill(pid, signal.SIGCONT)
@@ -224,31 +227,44 @@ def _watchdog(tmp: Path, say: Callable[[str], None], silences: int) -> dict[str,
         )  # fmt: skip
     finally:
         probe.close()
-    # From the last drive sample's stamp to the publication of the zero (both on this
-    # host's system clock): the probe's own delays do not enter.
+    # From the last drive sample's stamp to the publication of the zero (its source
+    # timestamp), both on this host's system clock as the stop's time: the probe's own
+    # delays (it shares this process with the orchestrator, at normal priority) do not
+    # enter. The drive publishes nothing stamped between the SIGSTOP and the SIGCONT.
+    m = summary.metrics
+    # The same 2.5 ms watchdog trips on this non-real-time host when the emulated robot
+    # itself runs late (it skips cycles): such a trial ends before the silence, which
+    # then finds the controller holding; not a latency of the watchdog's trip.
+    dt = _common(summary).dt
+    ours = {
+        t
+        for t in stops
+        if (hit := re.match(r"watchdog at sample (\d+)", m[t].aborted))
+        and int(hit.group(1)) * dt >= SILENCE_AFTER_S - 0.05
+    }
     latencies = []
-    for stop_ns in stops:
-        before = [st for t, st in probe.samples if t <= stop_ns + 20_000_000]
-        zero = next(
+    stamps = sorted(st for _t, st in probe.samples)
+    for _trial, stop_ns in sorted((t, stops[t]) for t in ours):
+        before = [st for st in stamps if st <= stop_ns + 20_000_000]
+        zero = min(
             (
                 published
-                for t, label, values, published in probe.commands
-                if t > stop_ns and label.startswith("joint") and all(v == 0.0 for v in values)
+                for _t, label, values, published in probe.commands
+                if published > stop_ns
+                and label.startswith("joint")
+                and all(v == 0.0 for v in values)
             ),
-            None,
+            default=None,
         )
         if before and zero is not None:
-            latencies.append((zero - max(before)) * 1e-6)
-    m = summary.metrics
+            latencies.append((zero - before[-1]) * 1e-6)
     return {
         "latencies_ms": latencies,
         "median_ms": statistics.median(latencies) if latencies else None,
         "max_ms": max(latencies) if latencies else None,
         "aborted": [x.aborted for x in m],
-        # the same watchdog trips on this non-real-time host when the emulated robot
-        # itself runs late by 2.5 ms: counted (aborts of trials not silenced on purpose)
         "trips_not_ours": sum(
-            1 for i, x in enumerate(m) if x.aborted.startswith("watchdog") and i == 0
+            1 for t, x in enumerate(m) if x.aborted.startswith("watchdog") and t not in ours
         ),
     }
 

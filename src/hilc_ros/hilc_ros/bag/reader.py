@@ -642,15 +642,15 @@ def _assemble(
     else:
         repairs: list[Repair] = []
         try:
-            motor_q = _repair(motor.values, motor.seen, policy, names.MOTOR_ENCODER, repairs)
-            load_q = _repair(load.values, load.seen, policy, names.LOAD_ENCODER, repairs)
+            motor_q = _repair(motor.values, motor.seen, policy, motor.topic, repairs)
+            load_q = _repair(load.values, load.seen, policy, load.topic, repairs)
             torque = _repair(applied, applied_known, policy, "applied torque", repairs)
         except GapError as exc:
             raise GapsError(f"{path}: truncated bag: {exc}") from None
         true = truth.values
         if has_truth:
             with contextlib.suppress(GapError):  # else left NaN: nothing learns from it
-                true = _repair(true, truth.seen, policy, names.GROUND_TRUTH, repairs)
+                true = _repair(true, truth.seen, policy, truth.topic, repairs)
         quality = dataclasses.replace(quality, repairs=tuple(repairs))
 
     data = TrialData(trial_id, motor_q, load_q, torque)
@@ -836,12 +836,17 @@ def _read_drive_trial(
         mapping = DriveMap(drive, list(first.name), list(load_first.name))
     except MappingError as exc:
         raise BagError(f"{path}: {exc}") from None
+    # named as the drive names them: a gap's message says which stream and joints lack it
+    motor_name = f"{drive.state_topic} {drive.motor_field} of {', '.join(drive.motor_names)}"
+    load_name = f"{drive.load_stream} {drive.load_field} of {', '.join(drive.load_names)}"
     signals = {
-        names.MOTOR_ENCODER: _Signal(path, drive.state_topic, n_joints, n_samples),
-        names.LOAD_ENCODER: _Signal(path, drive.load_stream, n_joints, n_samples),
+        names.MOTOR_ENCODER: _Signal(path, motor_name, n_joints, n_samples),
+        names.LOAD_ENCODER: _Signal(path, load_name, n_joints, n_samples),
         names.TORQUE_COMMAND: commands,
     }
-    efforts = _Signal(path, drive.state_topic + " effort", n_joints, n_samples)
+    efforts = _Signal(
+        path, f"{drive.state_topic} effort of {', '.join(drive.motor_names)}", n_joints, n_samples
+    )
     truth = _Signal(path, truth_topic or "truth", 2 * n_joints, n_samples)
     out = np.empty(n_joints)
     for k, values in answered:

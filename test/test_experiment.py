@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -107,6 +108,11 @@ def test_results_json_is_complete(experiment: tuple[Path, dict]) -> None:
     assert "| identified nominal model | RefILC(L)+TrqILC(L) |" in readme
     assert "## Identified model" in readme
     assert (out / "identification" / "frf_joint1.png").read_bytes()[:4] == b"\x89PNG"
+    # the README names exactly the plots the report holds
+    plots = readme.split("## Plots", 1)[1].split("`results.json`", 1)[0]
+    named = set(re.findall(r"`([^`]+\.png)`", plots))
+    held = {p.relative_to(out).as_posix() for p in [*out.glob("*.png"), *out.glob("*/*.png")]}
+    assert named == held
 
 
 @pytest.mark.slow

@@ -573,21 +573,9 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
                 f"the floor from iteration 5 on in {int(np.sum(settled <= 2 * floor.rms))} of "
                 f"{len(values)} directions"
             )
+    lines += ["", "## Plots", ""]
+    lines += _plot_lines(path.parent)
     lines += [
-        "",
-        "## Plots",
-        "",
-        "- `fig4_trajectory.png`: the desired load trajectory (Fig. 4)",
-        "- `load_error_accurate.png`, `load_error_model_error.png`: load error after the last "
-        "iteration and in the initial run (Figs. 7, 8b)",
-        "- `model_following_*.png`: |e_p| per iteration in the drift-free form the feedback "
-        "loop sees, beside the initial run's load error (Fig. 8a)",
-        "- `robustness.png`: RMS per iteration over the robustness view's iterations",
-        "- `metrics_per_iteration.png`: RMS and max load error per iteration",
-        "- `fig6_beta.png`: |beta_r|, |beta_u| with +-50 % uncertainty (Fig. 6)",
-        "- `identification/frf_<joint>.png`, `identification/spectra_<joint>.png`: the "
-        "identified case's measured and fitted frequency responses, and the excitation's "
-        "spectra (docs/IDENTIFICATION.md)",
         "",
         "`results.json` holds every number (schema in the top-level README). Why the simulation "
         "and the paper differ, with evidence: `docs/RESULTS.md`.",
@@ -595,6 +583,40 @@ def write_readme(results: Mapping[str, Any], floor: Floor, path: Path) -> Path:
     ]
     path.write_text("\n".join(lines))
     return path
+
+
+#: The report's plots (glob patterns in the report directory) and what each shows.
+PLOTS: tuple[tuple[str, str], ...] = (
+    ("fig4_trajectory.png", "the desired load trajectory (Fig. 4)"),
+    (
+        "load_error_*.png",
+        "load error after the last iteration and in the initial run (Figs. 7, 8b)",
+    ),
+    (
+        "model_following_*.png",
+        "|e_p| per iteration in the drift-free form the feedback loop sees, beside the "
+        "initial run's load error (Fig. 8a)",
+    ),
+    ("robustness.png", "RMS per iteration over the robustness view's iterations"),
+    ("sweep_final_rms.png", "the final RMS of every sign combination of the sweep"),
+    ("metrics_per_iteration.png", "RMS and max load error per iteration"),
+    ("fig6_beta.png", "|beta_r|, |beta_u| with +-50 % uncertainty (Fig. 6)"),
+    (
+        "identification/*.png",
+        "the identified case's measured and fitted frequency responses (frf), and the "
+        "excitation's spectra (docs/IDENTIFICATION.md)",
+    ),
+)
+
+
+def _plot_lines(directory: Path) -> list[str]:
+    """One line per kind of plot the report directory holds (none it lacks)."""
+    lines = []
+    for pattern, meaning in PLOTS:
+        found = sorted(p.relative_to(directory).as_posix() for p in directory.glob(pattern))
+        if found:
+            lines.append(f"- {', '.join(f'`{f}`' for f in found)}: {meaning}")
+    return lines
 
 
 def _db(x: FloatArray, floor_db: float) -> FloatArray:

@@ -159,7 +159,17 @@ class Rig:
 
 
 def _numbers(record: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in record.items() if k not in ("source", "bag", "elapsed_s")}
+    """A trial's results: its metrics but where it ran and the transport's own events.
+
+    ``duplicated_samples`` counts the lockstep samples joint_sim sent again because an
+    answer was not back within ``lockstep_resend`` (a writer matched late on a loaded
+    host): counted, answered with the same command, learned once; the results are the
+    same, the count is the host's.
+    """
+    out = {k: v for k, v in record.items() if k not in ("source", "bag", "elapsed_s")}
+    if isinstance(out.get("counts"), dict):
+        out["counts"] = {k: v for k, v in out["counts"].items() if k != "duplicated_samples"}
+    return out
 
 
 def assert_close(got: Any, want: Any, where: str = "") -> None:
@@ -299,7 +309,8 @@ def test_two_hosts_two_rigs_lockstep_equal_their_one_host_runs(
     for trials, solo, config in zip(results, solos, (shared_run.config, config_b), strict=True):
         assert [t["trial_id"] for t in trials] == [0, 1]
         assert_close(
-            [_numbers(t) for t in trials], support.graph.metrics_values(t.metrics for t in solo)
+            [_numbers(t) for t in trials],
+            [_numbers(m) for m in support.graph.metrics_values(t.metrics for t in solo)],
         )
         assert_bags_equal(trials, [t.bag for t in solo], config)
     # the two rigs did differ: equal results would not show an absence of crosstalk
